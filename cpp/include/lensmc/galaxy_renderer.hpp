@@ -1,0 +1,75 @@
+#pragma once
+/// @file galaxy_renderer.hpp
+/// PSF-convolved bulge and disc images of an elliptical galaxy on a native pixel stamp.
+
+#include <memory>
+
+#include "lensmc/psf_convolver.hpp"
+#include "lensmc/template_bank.hpp"
+
+namespace lensmc {
+
+/// Galaxy shape and position on the tangent plane.
+///
+/// Ellipticity ε = (a - b)/(a + b) e^{2iφ}; the semi-major axis is r_e whatever |ε| (the
+/// paper's q_ε = 1 - |ε| convention): GalSim's profile.shear(g1=e1, g2=e2)
+/// .dilate(sqrt((1-|ε|)/(1+|ε|))) is the same galaxy. Offsets are from the stamp's nominal
+/// centre, pixel (N/2, N/2) (0-based, integer division), in arcsec on the tangent plane.
+struct GalaxyParams {
+  double e1 = 0.0;
+  double e2 = 0.0;
+  double re = 0.3;  ///< disc scale length r_e, arcsec
+  double du = 0.0;  ///< offset along u, arcsec
+  double dv = 0.0;  ///< offset along v, arcsec
+};
+
+/// Local affine map from pixel offsets to tangent-plane offsets, arcsec per pixel:
+/// (du, dv) = [[dudx, dudy], [dvdx, dvdy]] (dx, dy). x is the column index, y the row index.
+/// u points to decreasing RA (west) and v to increasing Dec, so a north-up, east-left image
+/// with 0.1" pixels has dudx = dvdy = 0.1.
+struct Jacobian {
+  double dudx = 0.1, dudy = 0.0, dvdx = 0.0, dvdy = 0.1;
+  double determinant() const { return dudx * dvdy - dudy * dvdx; }
+  /// Throw InvalidArgument("jacobian: ...") if not finite or (nearly) singular.
+  void validate() const;
+};
+
+/// Which components to render.
+enum class Components : int { disc = 1, bulge = 2, both = 3 };
+
+/// Renders galaxies for one exposure: a shared TemplateBank, a shared PSFConvolver and the
+/// exposure's local Jacobian. Rendering is a loop over the PSF's support on the oversampled
+/// Fourier grid, already folded to native sampling, then one inverse FFT per component.
+/// Immutable and thread-safe; each thread passes its own RenderWorkspace.
+class GalaxyRenderer {
+ public:
+  /// `offset_u`, `offset_v`: an astrometric correction (arcsec) added to every galaxy's offset.
+  GalaxyRenderer(std::shared_ptr<const TemplateBank> bank,
+                 std::shared_ptr<const PSFConvolver> convolver, const Jacobian& jacobian,
+                 double offset_u = 0.0, double offset_v = 0.0);
+
+  /// Render into the workspace: afterwards workspace.image(0) holds the disc and
+  /// workspace.image(1) the bulge (those requested), each N × N row-major and of unit flux.
+  /// Allocates nothing. Throws InvalidArgument("params: ...") for non-finite parameters,
+  /// |ε| ≥ 1 or r_e < 0, and if the workspace is for another stamp size.
+  void render(const GalaxyParams& params, RenderWorkspace& workspace,
+              Components which = Components::both) const;
+
+  /// Render and copy into caller buffers of N × N doubles (either may be null: not rendered).
+  void render(const GalaxyParams& params, RenderWorkspace& workspace, double* disc,
+              double* bulge) const;
+
+  int stamp_size() const { return convolver_->stamp_size(); }
+  const Jacobian& jacobian() const { return jacobian_; }
+  const PSFConvolver& convolver() const { return *convolver_; }
+  const TemplateBank& bank() const { return *bank_; }
+
+ private:
+  std::shared_ptr<const TemplateBank> bank_;
+  std::shared_ptr<const PSFConvolver> convolver_;
+  Jacobian jacobian_;
+  double inverse_[4];  // J^{-1}, row-major
+  double offset_u_, offset_v_;
+};
+
+}  // namespace lensmc

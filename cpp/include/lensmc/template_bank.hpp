@@ -1,0 +1,98 @@
+#pragma once
+/// @file template_bank.hpp
+/// Radial Fourier templates of the truncated, unit-flux disc and bulge profiles.
+
+#include <cstddef>
+#include <vector>
+
+namespace lensmc {
+
+/// The two model components. Their values index arrays, so keep them 0 and 1.
+enum class Component : int { disc = 0, bulge = 1 };
+
+/// The circular profiles the templates are made of, and the extent and accuracy of the tables.
+///
+/// Lengths are in units of the disc scale length r_e, so one table serves every galaxy size:
+/// the template of a galaxy of size r_e at wavenumber k (radians per arcsec) is T(k r_e).
+struct ProfileConfig {
+  /// Disc I(r) ∝ exp(-r / r_e), cut at this many scale lengths (the paper's r_max / r_e).
+  double disc_truncation = 4.5;
+  /// Bulge Sérsic index n_b: I(r) ∝ exp(-a_b (r / r_h)^(1/n_b)), a_b = 2 n_b - 0.331.
+  double bulge_sersic_index = 1.0;
+  /// Bulge half-light radius over disc scale length, r_h / r_e.
+  double bulge_size_ratio = 0.15;
+  /// Bulge cut at this many half-light radii r_h (as the published implementation does).
+  double bulge_truncation = 4.5;
+  /// Largest tabulated dimensionless wavenumber k r_e; beyond it the template is taken as 0.
+  /// The default covers r_e = 2" on a 3x oversampled 0.1" grid (k up to 133 rad/").
+  double kappa_max = 300.0;
+  /// Table spacing in k r_e (at most 2^31 intervals). Quintic Hermite interpolation from exact values and first and
+  /// second derivatives gives |error| < 1e-9 at the default (measured in the tests).
+  double kappa_step = 0.05;
+
+  /// Throw InvalidArgument naming the first field that is out of range.
+  void validate() const;
+  /// The Sérsic coefficient a_b = 2 n_b - 0.331 of the bulge (Peng et al. 2002, as the paper).
+  double bulge_sersic_b() const { return 2.0 * bulge_sersic_index - 0.331; }
+};
+
+/// Immutable table of the Hankel transforms T(κ) = 2π ∫ I(r) J0(κ r) r dr of the truncated,
+/// unit-flux profiles, on a uniform grid in κ = k r_e, interpolated by piecewise quintics.
+///
+/// The transforms are computed numerically once, at construction (about 0.1 s), by
+/// projecting the truncated profile onto a line and integrating the cosine transform of the
+/// projection by Gauss–Legendre quadrature (substitutions remove the edge and centre
+/// singularities). A bank is read-only after construction: share one between threads.
+class TemplateBank {
+ public:
+  /// Number of polynomial coefficients per interval.
+  static constexpr int kCoefficients = 6;
+
+  /// Build the tables. Throws InvalidArgument if `config` does not validate.
+  explicit TemplateBank(const ProfileConfig& config = ProfileConfig{});
+
+  /// Interpolated template value at κ = k r_e (κ ≥ 0; 0 beyond kappa_max).
+  double value(Component component, double kappa) const;
+
+  /// The transform computed directly by quadrature at κ (slow; for checks and tests).
+  double exact(Component component, double kappa) const;
+
+  /// Flux of the untruncated profile that the truncation keeps (for documentation/tests).
+  double truncated_flux_fraction(Component component) const;
+
+  const ProfileConfig& config() const { return config_; }
+
+  /// Hot-path access: interval coefficients, kCoefficients per interval, lowest order first,
+  /// in the local variable f = κ / kappa_step - i of interval i.
+  const double* coefficients(Component component) const {
+    return coefficients_[static_cast<int>(component)].data();
+  }
+  /// Number of tabulated intervals.
+  std::size_t intervals() const { return intervals_; }
+  /// 1 / kappa_step.
+  double inverse_step() const { return inverse_step_; }
+
+ private:
+  ProfileConfig config_;
+  std::size_t intervals_ = 0;
+  double inverse_step_ = 0.0;
+  std::vector<double> coefficients_[2];
+  double flux_fraction_[2] = {0.0, 0.0};
+};
+
+namespace detail {
+/// Evaluate the interpolant of one component's table at κ (inline for the render loop).
+inline double interpolate_template(const double* coefficients, std::size_t intervals,
+                                   double inverse_step, double kappa) {
+  const double t = kappa * inverse_step;
+  if (!(t < static_cast<double>(intervals))) return 0.0;
+  const int i = static_cast<int>(t);  // int conversion is one instruction; size_t is not
+  const double f = t - i;
+  const double* c = coefficients + TemplateBank::kCoefficients * i;
+  // Estrin's scheme: a shorter dependency chain than Horner's in the render loop.
+  const double f2 = f * f;
+  return (c[0] + f * c[1]) + f2 * ((c[2] + f * c[3]) + f2 * (c[4] + f * c[5]));
+}
+}  // namespace detail
+
+}  // namespace lensmc

@@ -1,0 +1,13 @@
+#pragma once
+// Declarations of the per-class binding functions called by module.cpp.
+
+#include <pybind11/pybind11.h>
+
+namespace lensmc::python {
+
+void bind_errors(pybind11::module_& m);
+void bind_template_bank(pybind11::module_& m);
+void bind_psf_convolver(pybind11::module_& m);
+void bind_galaxy_renderer(pybind11::module_& m);
+
+}  // namespace lensmc::python

@@ -1,0 +1,19 @@
+"""lensmc: weak-lensing shear measurement by forward modelling.
+
+PSF-convolved bulge+disc galaxy models are rendered in Fourier space by a C++ core; this
+package is the Python interface to it.
+"""
+
+from ._core import __version__
+from .errors import InvalidArgumentError, LensMCError, PSFNormalisationWarning
+from .rendering import GalaxyRenderer, PSFConvolver, TemplateBank
+
+__all__ = [
+    "__version__",
+    "GalaxyRenderer",
+    "InvalidArgumentError",
+    "LensMCError",
+    "PSFConvolver",
+    "PSFNormalisationWarning",
+    "TemplateBank",
+]

@@ -1,0 +1,61 @@
+"""Conversion of user arrays at the boundary to what the C++ core expects.
+
+astropy returns big-endian arrays, slicing returns non-contiguous views and users pass
+integer or float32 images: all of these are converted here, once, to native-endian,
+C-contiguous float64 copies. Complex, boolean, object and string arrays are rejected with an
+error that names the argument, never silently reinterpreted.
+"""
+
+import numpy as np
+
+from .errors import InvalidArgumentError
+
+
+def as_image(value, name, ndim=2):
+    """Return `value` as a native-endian, C-contiguous float64 array of `ndim` dimensions.
+
+    Parameters
+    ----------
+    value : array_like
+        The user's array.
+    name : str
+        The argument's name, used in error messages.
+    ndim : int, optional
+        Required number of dimensions.
+
+    Returns
+    -------
+    numpy.ndarray
+        A float64 array safe to hand to the C++ core (a copy when conversion was needed).
+
+    Raises
+    ------
+    InvalidArgumentError
+        If the array has the wrong number of dimensions, is empty, or is not real-valued.
+    """
+    array = np.asarray(value)
+    if array.dtype.kind not in "iuf":
+        raise InvalidArgumentError(
+            f"{name}: expected a real-valued numeric array, got dtype {array.dtype}"
+        )
+    if array.ndim != ndim:
+        raise InvalidArgumentError(f"{name}: expected a {ndim}-D array, got shape {array.shape}")
+    if array.size == 0:
+        raise InvalidArgumentError(f"{name}: array is empty")
+    return np.ascontiguousarray(array, dtype=np.float64)
+
+
+def as_jacobian(value, name="jacobian"):
+    """Return a 2x2 local Jacobian [[du/dx, du/dy], [dv/dx, dv/dy]] (arcsec/pixel) as floats.
+
+    Raises
+    ------
+    InvalidArgumentError
+        If `value` is not a finite 2x2 real array.
+    """
+    array = as_image(value, name)
+    if array.shape != (2, 2):
+        raise InvalidArgumentError(f"{name}: expected a 2x2 matrix, got shape {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidArgumentError(f"{name}: entries must be finite")
+    return array

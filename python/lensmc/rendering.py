@@ -1,0 +1,224 @@
+"""Galaxy templates, PSF convolution and rendering of bulge+disc stamps.
+
+The three objects mirror the C++ classes: a :class:`TemplateBank` (radial Fourier templates,
+built once and shared), a :class:`PSFConvolver` (one PSF on the Fourier grid of one stamp
+size) and a :class:`GalaxyRenderer` (bank + convolver + the exposure's local Jacobian).
+
+Examples
+--------
+>>> import numpy as np, lensmc
+>>> bank = lensmc.TemplateBank()
+>>> y, x = np.mgrid[-31:32, -31:32]
+>>> psf = np.exp(-0.5 * (x**2 + y**2) / 2.0**2)          # odd-sized, centred, oversampled x3
+>>> conv = lensmc.PSFConvolver(psf / psf.sum(), stamp_size=32)
+>>> renderer = lensmc.GalaxyRenderer(bank, conv, jacobian=[[0.1, 0], [0, 0.1]])
+>>> disc, bulge = renderer.render(e1=0.2, e2=-0.1, re=0.3)
+>>> round(float(disc.sum()), 6)
+1.0
+"""
+
+import warnings
+
+import numpy as np
+
+from . import _core
+from ._arrays import as_image, as_jacobian
+from .errors import InvalidArgumentError, PSFNormalisationWarning
+
+__all__ = ["TemplateBank", "PSFConvolver", "GalaxyRenderer"]
+
+#: Relative deviation of a PSF image's sum from 1 above which a warning is issued.
+PSF_SUM_TOLERANCE = 1e-3
+
+
+class TemplateBank:
+    """Radial Fourier templates of the truncated, unit-flux disc and bulge profiles.
+
+    Parameters
+    ----------
+    disc_truncation : float
+        Disc cut-off radius in disc scale lengths (the paper's r_max / r_e).
+    bulge_sersic_index : float
+        Bulge Sérsic index n_b.
+    bulge_size_ratio : float
+        Bulge half-light radius over disc scale length, r_h / r_e.
+    bulge_truncation : float
+        Bulge cut-off radius in bulge half-light radii.
+    kappa_max, kappa_step : float
+        Extent and spacing of the tables in the dimensionless wavenumber k r_e.
+
+    Notes
+    -----
+    Built once (about 0.1 s); immutable and safe to share between threads.
+    """
+
+    def __init__(self, disc_truncation=4.5, bulge_sersic_index=1.0, bulge_size_ratio=0.15,
+                 bulge_truncation=4.5, kappa_max=300.0, kappa_step=0.05):
+        config = _core.ProfileConfig()
+        config.disc_truncation = float(disc_truncation)
+        config.bulge_sersic_index = float(bulge_sersic_index)
+        config.bulge_size_ratio = float(bulge_size_ratio)
+        config.bulge_truncation = float(bulge_truncation)
+        config.kappa_max = float(kappa_max)
+        config.kappa_step = float(kappa_step)
+        self._core = _core.TemplateBank(config)
+
+    @property
+    def config(self):
+        """The profile configuration (a read-only copy)."""
+        return self._core.config
+
+    def value(self, component, kappa):
+        """Interpolated template T(kappa) of ``"disc"`` or ``"bulge"`` at kappa = k r_e."""
+        kappa = np.asarray(kappa, dtype=np.float64)
+        return self._core.value(component, np.ascontiguousarray(kappa))
+
+    def exact(self, component, kappa):
+        """The template computed directly by quadrature at one kappa (slow; for checks)."""
+        return self._core.exact(component, float(kappa))
+
+    def truncated_flux_fraction(self, component):
+        """Fraction of the untruncated profile's flux inside the truncation radius."""
+        return self._core.truncated_flux_fraction(component)
+
+
+class PSFConvolver:
+    """A PSF on the Fourier grid of one stamp size, with the pixel response.
+
+    Parameters
+    ----------
+    psf : array_like, shape (ny, nx)
+        PSF image oversampled by `oversampling`, without the pixel response. Odd sizes are
+        centred on their central pixel; even sizes need `centre`.
+    stamp_size : int
+        Side N of the square native-pixel stamps this convolver renders.
+    oversampling : int
+        Integer oversampling factor of the PSF image and of the model grid.
+    centre : (float, float), optional
+        PSF centre (x, y) in the image's 0-based pixel coordinates. Required for even sizes:
+        ``(n/2, n/2)`` for the N/2 convention, ``((n-1)/2, (n-1)/2)`` for the geometric one.
+    bulge_psf : array_like, optional
+        A separate PSF image for the bulge (same conventions); `bulge_centre` as `centre`.
+    pixel_response : bool
+        Convolve with the exact native-pixel top-hat (default True).
+    support_threshold : float
+        Skip model frequencies where |PSF FT x pixel response| is at most this.
+    max_centroid_offset : float
+        Largest allowed distance (native pixels) between the PSF centroid and `centre`.
+
+    Warns
+    -----
+    PSFNormalisationWarning
+        If the PSF does not sum to 1 within 1e-3; it is renormalised to 1.
+
+    Raises
+    ------
+    InvalidArgumentError
+        For non-finite pixels, a non-positive sum, an even size without `centre`, a centroid
+        far from the centre, or bad settings; the message names the argument.
+    """
+
+    def __init__(self, psf, stamp_size, oversampling=3, centre=None, bulge_psf=None,
+                 bulge_centre=None, pixel_response=True, support_threshold=1e-6,
+                 max_centroid_offset=0.5):
+        if int(oversampling) != oversampling:
+            raise InvalidArgumentError(f"oversampling: must be an integer, got {oversampling}")
+        if int(stamp_size) != stamp_size:
+            raise InvalidArgumentError(f"stamp_size: must be an integer, got {stamp_size}")
+        config = _core.ConvolverConfig()
+        config.stamp_size = int(stamp_size)
+        config.oversampling = int(oversampling)
+        config.pixel_response = bool(pixel_response)
+        config.support_threshold = float(support_threshold)
+        config.max_centroid_offset = float(max_centroid_offset)
+        psf = as_image(psf, "psf")
+        bulge = None if bulge_psf is None else as_image(bulge_psf, "bulge_psf")
+        self._core = _core.PSFConvolver(
+            psf, config, _centre(centre, "centre"), bulge, _centre(bulge_centre, "bulge_centre")
+        )
+        for component, name in ((0, "psf"), (1, "bulge_psf")):
+            total = self._core.input_sum(component)
+            if abs(total - 1.0) > PSF_SUM_TOLERANCE and (component == 0 or bulge is not None):
+                warnings.warn(f"{name}: sums to {total:.6g}, not 1; renormalised to 1",
+                              PSFNormalisationWarning, stacklevel=2)
+
+    @property
+    def stamp_size(self):
+        """Side N of the native-pixel stamps."""
+        return self._core.stamp_size
+
+    @property
+    def oversampling(self):
+        """Integer oversampling of the model grid."""
+        return self._core.oversampling
+
+    @property
+    def support_fraction(self):
+        """Fraction of the model's Fourier grid inside the PSF support (what a render visits)."""
+        return self._core.support_fraction
+
+
+class GalaxyRenderer:
+    """Renders PSF-convolved, unit-flux disc and bulge stamps for one exposure.
+
+    Parameters
+    ----------
+    bank : TemplateBank
+    convolver : PSFConvolver
+    jacobian : array_like, shape (2, 2)
+        Local WCS Jacobian [[du/dx, du/dy], [dv/dx, dv/dy]] in arcsec per pixel, with x the
+        column and y the row index, u towards decreasing RA and v towards increasing Dec.
+    offset : (float, float)
+        Astrometric correction (du, dv) in arcsec added to every galaxy's offset.
+    """
+
+    def __init__(self, bank, convolver, jacobian=((0.1, 0.0), (0.0, 0.1)), offset=(0.0, 0.0)):
+        if not isinstance(bank, TemplateBank):
+            raise InvalidArgumentError("bank: expected a lensmc.TemplateBank")
+        if not isinstance(convolver, PSFConvolver):
+            raise InvalidArgumentError("convolver: expected a lensmc.PSFConvolver")
+        j = as_jacobian(jacobian)
+        offset = np.asarray(offset, dtype=np.float64)
+        if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+            raise InvalidArgumentError("offset: expected two finite numbers (du, dv) in arcsec")
+        self._core = _core.GalaxyRenderer(
+            bank._core, convolver._core, _core.Jacobian(j[0, 0], j[0, 1], j[1, 0], j[1, 1]),
+            float(offset[0]), float(offset[1]),
+        )
+
+    @property
+    def stamp_size(self):
+        """Side N of the rendered stamps."""
+        return self._core.stamp_size
+
+    def render(self, e1=0.0, e2=0.0, re=0.3, du=0.0, dv=0.0, components="both"):
+        """Render the disc and/or bulge of a galaxy.
+
+        Parameters
+        ----------
+        e1, e2 : float
+            Ellipticity (a-b)/(a+b) e^{2i phi} on the tangent plane; |e| < 1.
+        re : float
+            Disc scale length (semi-major axis) in arcsec; the bulge's half-light radius is
+            the bank's `bulge_size_ratio` times it.
+        du, dv : float
+            Offset from the stamp's nominal centre, pixel (N//2, N//2), in arcsec.
+        components : {"both", "disc", "bulge"}
+
+        Returns
+        -------
+        (disc, bulge) : tuple of numpy.ndarray or None
+            (N, N) images of unit total flux, convolved with the PSF and the pixel response;
+            None for a component not requested.
+        """
+        params = _core.GalaxyParams(float(e1), float(e2), float(re), float(du), float(dv))
+        return self._core.render(params, components)
+
+
+def _centre(value, name):
+    if value is None:
+        return None
+    centre = np.asarray(value, dtype=np.float64)
+    if centre.shape != (2,) or not np.all(np.isfinite(centre)):
+        raise InvalidArgumentError(f"{name}: expected two finite numbers (x, y) in pixels")
+    return float(centre[0]), float(centre[1])
