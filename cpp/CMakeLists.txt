@@ -18,9 +18,15 @@ target_link_libraries(lensmc
   PUBLIC Eigen3::Eigen Threads::Threads
   PRIVATE PkgConfig::FFTW3 ${LENSMC_NLOPT_TARGET})
 target_compile_options(lensmc PRIVATE
-  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=off>)
+  $<$<CXX_COMPILER_ID:GNU,Clang>:-Wall -Wextra -Wpedantic -ffp-contract=off -fno-math-errno>)
 # -ffp-contract=off: no silent fused multiply-adds, so results do not depend on how the
 # compiler happened to contract expressions (part of the bit-reproducibility contract).
+# -fno-math-errno: sqrt and friends need not set errno, which lets loops vectorise.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
+  # The AVX2 render loop; chosen at run time only on CPUs that have AVX2.
+  set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/render_kernel_avx2.cpp
+                              PROPERTIES COMPILE_OPTIONS "-mavx2")
+endif()
 set_target_properties(lensmc PROPERTIES
   VERSION ${PROJECT_VERSION}
   SOVERSION ${PROJECT_VERSION_MAJOR}

@@ -1,10 +1,12 @@
 #include "lensmc/galaxy_renderer.hpp"
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 
 #include "lensmc/errors.hpp"
+#include "render_kernel.hpp"
 
 namespace lensmc {
 
@@ -26,51 +28,9 @@ void fill_phase(std::complex<double>* phase, int half, int n, double x0) {
   }
 }
 
-/// Sum the model over the PSF support into the native half-spectra. Mode: 1 disc, 2 bulge,
-/// 3 both with one PSF, 4 both with separate PSFs.
-template <int Mode>
-void accumulate(const PSFConvolver& conv, const TemplateBank& bank, const double q[3],
-                const std::complex<double>* phase_x, const std::complex<double>* phase_y,
-                std::complex<double>* out_disc, std::complex<double>* out_bulge) {
-  // Complex products are written out on real and imaginary parts: std::complex's operator*
-  // handles infinities through a library call, which would dominate this loop.
-  const ModelFrequency* freq = conv.frequencies().data();
-  const std::size_t count = conv.frequencies().size();
-  const double* wd = reinterpret_cast<const double*>(conv.weights(0).data());
-  const double* wb = reinterpret_cast<const double*>(conv.weights(1).data());
-  const double* px = reinterpret_cast<const double*>(phase_x + conv.half_width());
-  const double* py = reinterpret_cast<const double*>(phase_y + conv.half_width());
-  const double* td = bank.coefficients(Component::disc);
-  const double* tb = bank.coefficients(Component::bulge);
-  const std::size_t intervals = bank.intervals();
-  const double inv_step = bank.inverse_step();
-  double* sd = reinterpret_cast<double*>(out_disc);
-  double* sb = reinterpret_cast<double*>(out_bulge);
-  const std::size_t bins = static_cast<std::size_t>(conv.bins());
-  if constexpr (Mode != 2) std::fill_n(sd, 2 * bins, 0.0);
-  if constexpr (Mode != 1) std::fill_n(sb, 2 * bins, 0.0);
-  for (std::size_t p = 0; p < count; ++p) {
-    const int ix = freq[p].mx, iy = freq[p].my;
-    const double mx = ix, my = iy;
-    const double kappa = std::sqrt((q[0] * mx + q[1] * my) * mx + q[2] * my * my);
-    const double* ex = px + 2 * ix;
-    const double* ey = py + 2 * iy;
-    const double hr = ex[0] * ey[0] - ex[1] * ey[1];
-    const double hi = ex[0] * ey[1] + ex[1] * ey[0];
-    const std::size_t bin = 2 * static_cast<std::size_t>(freq[p].bin);
-    if constexpr (Mode != 2) {
-      const double v = detail::interpolate_template(td, intervals, inv_step, kappa);
-      const double* w = wd + 2 * p;
-      sd[bin] += v * (w[0] * hr - w[1] * hi);
-      sd[bin + 1] += v * (w[0] * hi + w[1] * hr);
-    }
-    if constexpr (Mode != 1) {
-      const double v = detail::interpolate_template(tb, intervals, inv_step, kappa);
-      const double* w = (Mode == 3 ? wd : wb) + 2 * p;
-      sb[bin] += v * (w[0] * hr - w[1] * hi);
-      sb[bin + 1] += v * (w[0] * hi + w[1] * hr);
-    }
-  }
+std::atomic<int>& kernel_choice() {
+  static std::atomic<int> choice{static_cast<int>(detail::Kernel::automatic)};
+  return choice;
 }
 
 }  // namespace
@@ -137,20 +97,34 @@ void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, Componen
   const double s = (2.0 * kPi * p.re / n) * (2.0 * kPi * p.re / n);
   const double q[3] = {s * b11, 2.0 * s * b12, s * b22};
 
-  std::complex<double>* sd = ws.spectrum(0);
-  std::complex<double>* sb = ws.spectrum(1);
+
   const int w = static_cast<int>(which);
-  if (w == 1) {
-    accumulate<1>(conv, *bank_, q, ws.phase_x(), ws.phase_y(), sd, sb);
-  } else if (w == 2) {
-    accumulate<2>(conv, *bank_, q, ws.phase_x(), ws.phase_y(), sd, sb);
-  } else if (conv.separate_bulge_psf()) {
-    accumulate<4>(conv, *bank_, q, ws.phase_x(), ws.phase_y(), sd, sb);
+  const std::size_t bins = static_cast<std::size_t>(conv.bins());
+  detail::KernelInputs in;
+  in.runs = conv.runs().data();
+  in.run_count = conv.runs().size();
+  in.weights_disc = reinterpret_cast<const double*>(conv.weights(0).data());
+  in.weights_bulge = reinterpret_cast<const double*>(conv.weights(1).data());
+  in.phase_x = reinterpret_cast<const double*>(ws.phase_x() + half);
+  in.phase_y = reinterpret_cast<const double*>(ws.phase_y() + half);
+  in.template_disc = bank_->coefficients(Component::disc);
+  in.template_bulge = bank_->coefficients(Component::bulge);
+  in.intervals = static_cast<int>(bank_->intervals());
+  in.inverse_step = bank_->inverse_step();
+  in.q0 = q[0];
+  in.q1 = q[1];
+  in.q2 = q[2];
+  in.out_disc = (w & 1) ? reinterpret_cast<double*>(ws.spectrum(0)) : nullptr;
+  in.out_bulge = (w & 2) ? reinterpret_cast<double*>(ws.spectrum(1)) : nullptr;
+  if (in.out_disc) std::fill_n(in.out_disc, 2 * bins, 0.0);
+  if (in.out_bulge) std::fill_n(in.out_bulge, 2 * bins, 0.0);
+  if (detail::active_kernel() == detail::Kernel::avx2) {
+    detail::accumulate_avx2(in);
   } else {
-    accumulate<3>(conv, *bank_, q, ws.phase_x(), ws.phase_y(), sd, sb);
+    detail::accumulate_scalar(in);
   }
-  if (w & 1) conv.inverse_fft(sd, ws.image(0));
-  if (w & 2) conv.inverse_fft(sb, ws.image(1));
+  if (w & 1) conv.inverse_fft(ws.spectrum(0), ws.image(0));
+  if (w & 2) conv.inverse_fft(ws.spectrum(1), ws.image(1));
 }
 
 void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, double* disc,
@@ -164,3 +138,19 @@ void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, double* 
 }
 
 }  // namespace lensmc
+
+namespace lensmc::detail {
+
+void force_kernel(Kernel kernel) {
+  require(kernel != Kernel::avx2 || avx2_available(), "kernel", "AVX2 is not available here");
+  kernel_choice().store(static_cast<int>(kernel));
+}
+
+Kernel active_kernel() {
+  const auto choice = static_cast<Kernel>(kernel_choice().load(std::memory_order_relaxed));
+  if (choice != Kernel::automatic) return choice;
+  static const Kernel best = avx2_available() ? Kernel::avx2 : Kernel::scalar;
+  return best;
+}
+
+}  // namespace lensmc::detail

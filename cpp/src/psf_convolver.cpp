@@ -167,8 +167,7 @@ PSFConvolver::PSFConvolver(const PSFImage& psf, const ConvolverConfig& config,
   }
 
   // Keep the frequencies that land on the native half-spectrum (kx ≤ N/2) and lie in the
-  // PSF support, in scan order: the render loop then reads the phases nearly sequentially
-  // and scatters into a half-spectrum small enough to stay in cache.
+  // PSF support, in scan order, grouped into runs of consecutive frequencies and bins.
   const int bins_x = n / 2 + 1;
   const double norm = 1.0 / (static_cast<double>(n) * n);
   std::size_t candidates = 0;
@@ -183,7 +182,14 @@ PSFConvolver::PSFConvolver(const PSFImage& psf, const ConvolverConfig& config,
       for (int c = 0; c < components; ++c)
         magnitude = std::max(magnitude, std::abs(transform[c][at] * factor));
       if (!(mx == 0 && my == 0) && magnitude <= config_.support_threshold) continue;
-      frequencies_.push_back({mx, my, ky * bins_x + kx});
+      const int bin = ky * bins_x + kx;
+      FrequencyRun* last = runs_.empty() ? nullptr : &runs_.back();
+      if (last && last->my == my && last->mx0 + last->length == mx &&
+          last->bin0 + last->length == bin) {
+        ++last->length;
+      } else {
+        runs_.push_back({my, mx, bin, 1});
+      }
       for (int c = 0; c < components; ++c) weights_[c].push_back(transform[c][at] * factor * norm);
     }
   }
@@ -194,7 +200,7 @@ PSFConvolver::PSFConvolver(const PSFImage& psf, const ConvolverConfig& config,
 PSFConvolver::~PSFConvolver() = default;
 
 double PSFConvolver::support_fraction() const {
-  return candidates_ ? static_cast<double>(frequencies_.size()) / candidates_ : 0.0;
+  return candidates_ ? static_cast<double>(frequency_count()) / candidates_ : 0.0;
 }
 
 void PSFConvolver::inverse_fft(std::complex<double>* spectrum, double* image) const {

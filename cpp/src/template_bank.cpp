@@ -143,7 +143,7 @@ TemplateBank::TemplateBank(const ProfileConfig& config) : config_(config) {
     flux_fraction_[comp] = flux / profile.untruncated_flux();
     // Quintic Hermite coefficients per interval, in the local variable f ∈ [0, 1].
     auto& coef = coefficients_[comp];
-    coef.resize(kCoefficients * intervals_);
+    coef.assign(kCoefficients * (intervals_ + 1), 0.0);
     for (std::size_t i = 0; i < intervals_; ++i) {
       const double y0 = value[i] / flux, y1 = value[i + 1] / flux;
       const double g0 = d1[i] * h / flux, g1 = d1[i + 1] * h / flux;

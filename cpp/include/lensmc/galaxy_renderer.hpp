@@ -72,4 +72,14 @@ class GalaxyRenderer {
   double offset_u_, offset_v_;
 };
 
+namespace detail {
+/// Implementations of the render loop. They give bit-identical stamps; AVX2 is faster.
+enum class Kernel : int { automatic = 0, scalar = 1, avx2 = 2 };
+/// Select the loop for the whole process (for tests and benchmarks); automatic picks AVX2
+/// where the CPU has it. Throws InvalidArgument if AVX2 is asked for and unavailable.
+void force_kernel(Kernel kernel);
+/// The loop that renders use now (never automatic).
+Kernel active_kernel();
+}  // namespace detail
+
 }  // namespace lensmc

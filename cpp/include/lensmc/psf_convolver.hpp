@@ -48,13 +48,15 @@ struct ConvolverConfig {
   void validate() const;
 };
 
-/// One model frequency that survives the support cut, folded onto a native frequency.
-///
-/// Public so that renderers can run their loop over it; built only by PSFConvolver.
-struct ModelFrequency {
-  std::int32_t mx;   ///< oversampled-grid frequency index along x (cycles per stamp)
-  std::int32_t my;   ///< same along y
-  std::int32_t bin;  ///< native half-spectrum bin ky * (N/2 + 1) + kx it folds onto
+/// A run of model frequencies inside the PSF support that are consecutive along x and fold
+/// onto consecutive native half-spectrum bins: frequency (mx0 + j, my) adds to bin bin0 + j
+/// for 0 ≤ j < length, where bin = ky (N/2 + 1) + kx. Frequencies are in cycles per stamp.
+/// Runs let the render loop read and write contiguously, so the compiler can vectorise it.
+struct FrequencyRun {
+  std::int32_t my;
+  std::int32_t mx0;
+  std::int32_t bin0;
+  std::int32_t length;
 };
 
 /// Immutable PSF Fourier transform(s) on the model grid of one stamp size and oversampling,
@@ -87,12 +89,14 @@ class PSFConvolver {
   /// Fraction of the model grid inside the PSF support (what the render loop visits).
   double support_fraction() const;
 
-  /// Hot-path data: the model frequencies inside the support, in scan order (my, then mx),
-  /// each with the native half-spectrum bin it adds to.
-  const std::vector<ModelFrequency>& frequencies() const { return frequencies_; }
+  /// Hot-path data: the model frequencies inside the support, as runs in scan order.
+  const std::vector<FrequencyRun>& runs() const { return runs_; }
+  /// Number of model frequencies in all runs (the render loop's trip count).
+  std::size_t frequency_count() const { return weights_[0].size(); }
   /// Number of native half-spectrum bins, N (N/2 + 1).
   int bins() const { return config_.stamp_size * (config_.stamp_size / 2 + 1); }
-  /// PSF × pixel response × fold weight / N² at each model frequency, for the component.
+  /// PSF × pixel response × fold weight / N² at each model frequency (in run order), for the
+  /// component (0 disc, 1 bulge).
   const std::vector<std::complex<double>>& weights(int component) const {
     return weights_[separate_bulge_ ? component : 0];
   }
@@ -105,7 +109,7 @@ class PSFConvolver {
   int half_width_ = 0;
   bool separate_bulge_ = false;
   double input_sum_[2] = {0.0, 0.0};
-  std::vector<ModelFrequency> frequencies_;
+  std::vector<FrequencyRun> runs_;
   std::vector<std::complex<double>> weights_[2];
   std::size_t candidates_ = 0;
   void* plan_ = nullptr;  // fftw_plan, owned by the process-wide plan cache

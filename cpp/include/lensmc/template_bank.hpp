@@ -2,6 +2,7 @@
 /// @file template_bank.hpp
 /// Radial Fourier templates of the truncated, unit-flux disc and bulge profiles.
 
+#include <algorithm>
 #include <cstddef>
 #include <vector>
 
@@ -63,7 +64,8 @@ class TemplateBank {
   const ProfileConfig& config() const { return config_; }
 
   /// Hot-path access: interval coefficients, kCoefficients per interval, lowest order first,
-  /// in the local variable f = κ / kappa_step - i of interval i.
+  /// in the local variable f = κ / kappa_step - i of interval i; intervals() + 1 intervals,
+  /// the last all zero (the value beyond kappa_max).
   const double* coefficients(Component component) const {
     return coefficients_[static_cast<int>(component)].data();
   }
@@ -84,12 +86,13 @@ namespace detail {
 /// Evaluate the interpolant of one component's table at κ (inline for the render loop).
 inline double interpolate_template(const double* coefficients, std::size_t intervals,
                                    double inverse_step, double kappa) {
-  const double t = kappa * inverse_step;
-  if (!(t < static_cast<double>(intervals))) return 0.0;
+  // Branch-free, so the render loop vectorises: beyond the table, t is clamped onto the
+  // extra all-zero interval stored after the last one.
+  const double t = std::min(kappa * inverse_step, static_cast<double>(intervals));
   const int i = static_cast<int>(t);  // int conversion is one instruction; size_t is not
   const double f = t - i;
   const double* c = coefficients + TemplateBank::kCoefficients * i;
-  // Estrin's scheme: a shorter dependency chain than Horner's in the render loop.
+  // Estrin's scheme: a shorter dependency chain than Horner's.
   const double f2 = f * f;
   return (c[0] + f * c[1]) + f2 * ((c[2] + f * c[3]) + f2 * (c[4] + f * c[5]));
 }

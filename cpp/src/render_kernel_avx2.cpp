@@ -1,0 +1,149 @@
+// The AVX2 render loop. CMake compiles this file with -mavx2 on x86-64; elsewhere it only
+// reports that the kernel is unavailable.
+#include "render_kernel.hpp"
+
+#if defined(__AVX2__)
+
+#include <immintrin.h>
+
+#include <cmath>
+
+#include "lensmc/template_bank.hpp"
+
+namespace lensmc::detail {
+
+namespace {
+
+/// Template values at four κ: the same operations as interpolate_template, lane by lane.
+inline __m256d interpolate4(const double* coefficients, __m256d kappa, __m256d inverse_step,
+                            __m256d top) {
+  const __m256d t = _mm256_min_pd(_mm256_mul_pd(kappa, inverse_step), top);
+  const __m128i i = _mm256_cvttpd_epi32(t);
+  const __m256d f = _mm256_sub_pd(t, _mm256_cvtepi32_pd(i));
+  const __m128i index = _mm_add_epi32(_mm_slli_epi32(i, 2), _mm_slli_epi32(i, 1));  // 6 i
+  // The masked form with an explicit zero source: the plain gather leaves it undefined.
+  const __m256d zero = _mm256_setzero_pd();
+  const __m256d all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
+  const __m256d c0 = _mm256_mask_i32gather_pd(zero, coefficients + 0, index, all, 8);
+  const __m256d c1 = _mm256_mask_i32gather_pd(zero, coefficients + 1, index, all, 8);
+  const __m256d c2 = _mm256_mask_i32gather_pd(zero, coefficients + 2, index, all, 8);
+  const __m256d c3 = _mm256_mask_i32gather_pd(zero, coefficients + 3, index, all, 8);
+  const __m256d c4 = _mm256_mask_i32gather_pd(zero, coefficients + 4, index, all, 8);
+  const __m256d c5 = _mm256_mask_i32gather_pd(zero, coefficients + 5, index, all, 8);
+  const __m256d f2 = _mm256_mul_pd(f, f);
+  const __m256d low = _mm256_add_pd(c0, _mm256_mul_pd(f, c1));
+  const __m256d mid = _mm256_add_pd(c2, _mm256_mul_pd(f, c3));
+  const __m256d high = _mm256_add_pd(c4, _mm256_mul_pd(f, c5));
+  return _mm256_add_pd(low, _mm256_mul_pd(f2, _mm256_add_pd(mid, _mm256_mul_pd(f2, high))));
+}
+
+/// (a × b) for two interleaved complex pairs, as the scalar code: (ar br - ai bi, ar bi + ai br).
+inline __m256d complex_multiply(__m256d a, __m256d b) {
+  const __m256d b_re = _mm256_movedup_pd(b);            // br br
+  const __m256d b_im = _mm256_permute_pd(b, 0b1111);    // bi bi
+  const __m256d a_swapped = _mm256_permute_pd(a, 0b0101);  // ai ar
+  return _mm256_addsub_pd(_mm256_mul_pd(a, b_re), _mm256_mul_pd(a_swapped, b_im));
+}
+
+/// out += v × z for two complex values, v = (v0, v1) duplicated onto (re, im).
+inline void accumulate_pair(double* out, __m256d v, __m256d z) {
+  _mm256_storeu_pd(out, _mm256_add_pd(_mm256_loadu_pd(out), _mm256_mul_pd(v, z)));
+}
+
+template <bool Disc, bool Bulge>
+void run_loop(const KernelInputs& in) {
+  const __m256d inverse_step = _mm256_set1_pd(in.inverse_step);
+  const __m256d top = _mm256_set1_pd(static_cast<double>(in.intervals));
+  const __m256d lane = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+  const bool shared_psf = in.weights_bulge == in.weights_disc;
+  std::size_t p = 0;
+  for (std::size_t r = 0; r < in.run_count; ++r) {
+    const FrequencyRun& run = in.runs[r];
+    const double my = run.my;
+    const double eyr = in.phase_y[2 * run.my], eyi = in.phase_y[2 * run.my + 1];
+    const double a = in.q0, b = in.q1 * my, c = in.q2 * my * my;
+    const __m256d va = _mm256_set1_pd(a), vb = _mm256_set1_pd(b), vc = _mm256_set1_pd(c);
+    const __m256d ey = _mm256_set_pd(eyi, eyr, eyi, eyr);
+    const double* ex = in.phase_x + 2 * run.mx0;
+    const double* w_d = in.weights_disc + 2 * p;
+    const double* w_b = in.weights_bulge + 2 * p;
+    double* od = in.out_disc + 2 * static_cast<std::size_t>(run.bin0) * Disc;
+    double* ob = in.out_bulge + 2 * static_cast<std::size_t>(run.bin0) * Bulge;
+    const double mx0 = run.mx0;
+    int j = 0;
+    for (; j + 4 <= run.length; j += 4) {
+      const __m256d mx = _mm256_add_pd(_mm256_set1_pd(mx0), _mm256_add_pd(_mm256_set1_pd(j), lane));
+      const __m256d kappa =
+          _mm256_sqrt_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(va, mx), vb), mx), vc));
+      // Phases of frequencies j, j+1 (h01) and j+2, j+3 (h23): ex × ey.
+      const __m256d h01 = complex_multiply(_mm256_loadu_pd(ex + 2 * j), ey);
+      const __m256d h23 = complex_multiply(_mm256_loadu_pd(ex + 2 * j + 4), ey);
+      __m256d zd01 = _mm256_setzero_pd(), zd23 = _mm256_setzero_pd();
+      if constexpr (Disc) {
+        const __m256d v = interpolate4(in.template_disc, kappa, inverse_step, top);
+        zd01 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j), h01);
+        zd23 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j + 4), h23);
+        accumulate_pair(od + 2 * j, _mm256_permute4x64_pd(v, 0b01010000), zd01);
+        accumulate_pair(od + 2 * j + 4, _mm256_permute4x64_pd(v, 0b11111010), zd23);
+      }
+      if constexpr (Bulge) {
+        const __m256d v = interpolate4(in.template_bulge, kappa, inverse_step, top);
+        __m256d zb01, zb23;
+        if (Disc && shared_psf) {
+          zb01 = zd01;
+          zb23 = zd23;
+        } else {
+          zb01 = complex_multiply(_mm256_loadu_pd(w_b + 2 * j), h01);
+          zb23 = complex_multiply(_mm256_loadu_pd(w_b + 2 * j + 4), h23);
+        }
+        accumulate_pair(ob + 2 * j, _mm256_permute4x64_pd(v, 0b01010000), zb01);
+        accumulate_pair(ob + 2 * j + 4, _mm256_permute4x64_pd(v, 0b11111010), zb23);
+      }
+    }
+    // The remaining frequencies of the run, exactly as the scalar loop does them.
+    for (; j < run.length; ++j) {
+      const double mx = mx0 + j;
+      const double kappa = std::sqrt((a * mx + b) * mx + c);
+      const double hr = ex[2 * j] * eyr - ex[2 * j + 1] * eyi;
+      const double hi = ex[2 * j] * eyi + ex[2 * j + 1] * eyr;
+      if constexpr (Disc) {
+        const double v =
+            interpolate_template(in.template_disc, in.intervals, in.inverse_step, kappa);
+        od[2 * j] += v * (w_d[2 * j] * hr - w_d[2 * j + 1] * hi);
+        od[2 * j + 1] += v * (w_d[2 * j] * hi + w_d[2 * j + 1] * hr);
+      }
+      if constexpr (Bulge) {
+        const double v =
+            interpolate_template(in.template_bulge, in.intervals, in.inverse_step, kappa);
+        ob[2 * j] += v * (w_b[2 * j] * hr - w_b[2 * j + 1] * hi);
+        ob[2 * j + 1] += v * (w_b[2 * j] * hi + w_b[2 * j + 1] * hr);
+      }
+    }
+    p += static_cast<std::size_t>(run.length);
+  }
+}
+
+}  // namespace
+
+void accumulate_avx2(const KernelInputs& in) {
+  if (in.out_disc && in.out_bulge) {
+    run_loop<true, true>(in);
+  } else if (in.out_disc) {
+    run_loop<true, false>(in);
+  } else if (in.out_bulge) {
+    run_loop<false, true>(in);
+  }
+}
+
+bool avx2_available() { return __builtin_cpu_supports("avx2"); }
+
+}  // namespace lensmc::detail
+
+#else
+
+namespace lensmc::detail {
+void accumulate_avx2(const KernelInputs& in) { accumulate_scalar(in); }
+bool avx2_available() { return false; }
+}  // namespace lensmc::detail
+
+#endif
