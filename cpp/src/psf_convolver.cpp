@@ -30,15 +30,18 @@ CheckedPSF check_psf(const PSFImage& psf, const ConvolverConfig& config, const c
   require(psf.data != nullptr, name, "no pixel data");
   require(psf.ny >= 1 && psf.nx >= 1, name, "empty image");
   const long n = static_cast<long>(psf.ny) * psf.nx;
-  double sum = 0.0, peak = -INFINITY, low = INFINITY;
+  double sum = 0.0, absolute = 0.0, peak = -INFINITY, low = INFINITY;
   for (long i = 0; i < n; ++i) {
     const double v = psf.data[i];
     require(std::isfinite(v), name, "contains NaN or infinite pixels");
     sum += v;
+    absolute += std::abs(v);
     peak = std::max(peak, v);
     low = std::min(low, v);
   }
-  require(sum > 0.0 && peak > 0.0, name, "must have a positive sum");
+  // Relative to the absolute sum, so that pixels cancelling to a rounding-level sum (which
+  // would be "normalised" by 1e-15) are caught too.
+  require(sum > 1e-3 * absolute && peak > 0.0, name, "must have a positive sum");
   require(low >= -0.05 * peak, name,
           "has pixels below -5% of its peak; expected an (almost) non-negative PSF image");
   auto centre = [&](double given, int size, const char* axis) {
