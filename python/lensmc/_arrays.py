@@ -11,6 +11,15 @@ import numpy as np
 from .errors import InvalidArgumentError
 
 
+def to_array(value, name, dtype=None):
+    """``np.asarray(value, dtype)``, with numpy's errors for ragged or non-numeric input
+    re-raised as InvalidArgumentError naming the argument."""
+    try:
+        return np.asarray(value, dtype=dtype)
+    except (ValueError, TypeError) as error:
+        raise InvalidArgumentError(f"{name}: cannot be read as a numeric array ({error})") from None
+
+
 def as_image(value, name, ndim=2):
     """Return `value` as a native-endian, C-contiguous float64 array of `ndim` dimensions.
 
@@ -33,7 +42,7 @@ def as_image(value, name, ndim=2):
     InvalidArgumentError
         If the array has the wrong number of dimensions, is empty, or is not real-valued.
     """
-    array = np.asarray(value)
+    array = to_array(value, name)
     if array.dtype.kind not in "iuf":
         raise InvalidArgumentError(
             f"{name}: expected a real-valued numeric array, got dtype {array.dtype}"

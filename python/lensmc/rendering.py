@@ -22,7 +22,7 @@ import warnings
 import numpy as np
 
 from . import _core
-from ._arrays import as_image, as_jacobian
+from ._arrays import as_image, as_jacobian, to_array
 from .errors import InvalidArgumentError, PSFNormalisationWarning
 
 __all__ = ["TemplateBank", "PSFConvolver", "GalaxyRenderer"]
@@ -178,7 +178,7 @@ class GalaxyRenderer:
         if not isinstance(convolver, PSFConvolver):
             raise InvalidArgumentError("convolver: expected a lensmc.PSFConvolver")
         j = as_jacobian(jacobian)
-        offset = np.asarray(offset, dtype=np.float64)
+        offset = to_array(offset, "offset", np.float64)
         if offset.shape != (2,) or not np.all(np.isfinite(offset)):
             raise InvalidArgumentError("offset: expected two finite numbers (du, dv) in arcsec")
         self._core = _core.GalaxyRenderer(
@@ -218,7 +218,7 @@ class GalaxyRenderer:
 def _centre(value, name):
     if value is None:
         return None
-    centre = np.asarray(value, dtype=np.float64)
+    centre = to_array(value, name, np.float64)
     if centre.shape != (2,) or not np.all(np.isfinite(centre)):
         raise InvalidArgumentError(f"{name}: expected two finite numbers (x, y) in pixels")
     return float(centre[0]), float(centre[1])
