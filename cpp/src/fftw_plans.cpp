@@ -11,19 +11,33 @@ std::mutex& fftw_planner_mutex() {
   return mutex;
 }
 
-fftw_plan inverse_real_plan(int n) {
+namespace {
+
+/// Plan (once per size and direction, under the planner mutex) a real 2-D transform.
+fftw_plan cached_real_plan(int n, bool forward) {
   std::lock_guard<std::mutex> lock(fftw_planner_mutex());
-  static std::map<int, fftw_plan> plans;  // never freed: plans live as long as the process
-  auto found = plans.find(n);
+  static std::map<std::pair<int, bool>, fftw_plan> plans;  // live as long as the process
+  const auto key = std::make_pair(n, forward);
+  auto found = plans.find(key);
   if (found != plans.end()) return found->second;
-  auto* in = static_cast<fftw_complex*>(fftw_malloc(sizeof(fftw_complex) * n * (n / 2 + 1)));
-  auto* out = static_cast<double*>(fftw_malloc(sizeof(double) * n * n));
-  fftw_plan plan = (in && out) ? fftw_plan_dft_c2r_2d(n, n, in, out, FFTW_ESTIMATE) : nullptr;
-  fftw_free(in);
-  fftw_free(out);
-  if (!plan) throw Error("FFTW could not plan an inverse transform of size " + std::to_string(n));
-  plans.emplace(n, plan);
+  auto* spectrum = static_cast<fftw_complex*>(fftw_malloc(sizeof(fftw_complex) * n * (n / 2 + 1)));
+  auto* image = static_cast<double*>(fftw_malloc(sizeof(double) * n * n));
+  fftw_plan plan = nullptr;
+  if (spectrum && image) {
+    plan = forward ? fftw_plan_dft_r2c_2d(n, n, image, spectrum, FFTW_ESTIMATE)
+                   : fftw_plan_dft_c2r_2d(n, n, spectrum, image, FFTW_ESTIMATE);
+  }
+  fftw_free(spectrum);
+  fftw_free(image);
+  if (!plan) throw Error("FFTW could not plan a transform of size " + std::to_string(n));
+  plans.emplace(key, plan);
   return plan;
 }
+
+}  // namespace
+
+fftw_plan inverse_real_plan(int n) { return cached_real_plan(n, false); }
+
+fftw_plan forward_real_plan(int n) { return cached_real_plan(n, true); }
 
 }  // namespace lensmc::detail

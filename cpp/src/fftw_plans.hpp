@@ -16,4 +16,8 @@ std::mutex& fftw_planner_mutex();
 /// every process (FFTW_MEASURE picks algorithms by timing, which breaks reproducibility).
 fftw_plan inverse_real_plan(int n);
 
+/// The cached forward real 2-D transform of an N × N image (image in, half-spectrum out),
+/// planned as inverse_real_plan is.
+fftw_plan forward_real_plan(int n);
+
 }  // namespace lensmc::detail

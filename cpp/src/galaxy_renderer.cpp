@@ -64,7 +64,8 @@ GalaxyRenderer::GalaxyRenderer(std::shared_ptr<const TemplateBank> bank,
   inverse_[3] = jacobian_.dudx / det;
 }
 
-void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, Components which) const {
+void GalaxyRenderer::render_spectrum(const GalaxyParams& p, RenderWorkspace& ws,
+                                     Components which) const {
   const PSFConvolver& conv = *convolver_;
   const int n = conv.stamp_size();
   detail::require(ws.stamp_size() == n, "workspace", "was made for another stamp size");
@@ -107,10 +108,9 @@ void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, Componen
   in.weights_bulge = reinterpret_cast<const double*>(conv.weights(1).data());
   in.phase_x = reinterpret_cast<const double*>(ws.phase_x() + half);
   in.phase_y = reinterpret_cast<const double*>(ws.phase_y() + half);
-  in.template_disc = bank_->coefficients(Component::disc);
-  in.template_bulge = bank_->coefficients(Component::bulge);
-  in.intervals = static_cast<int>(bank_->intervals());
-  in.inverse_step = bank_->inverse_step();
+  in.table = bank_->render_table();
+  in.intervals = bank_->render_intervals();
+  in.inverse_step = bank_->render_inverse_step();
   in.q0 = q[0];
   in.q1 = q[1];
   in.q2 = q[2];
@@ -123,8 +123,13 @@ void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, Componen
   } else {
     detail::accumulate_scalar(in);
   }
-  if (w & 1) conv.inverse_fft(ws.spectrum(0), ws.image(0));
-  if (w & 2) conv.inverse_fft(ws.spectrum(1), ws.image(1));
+}
+
+void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, Components which) const {
+  render_spectrum(p, ws, which);
+  const int w = static_cast<int>(which);
+  if (w & 1) convolver_->inverse_fft(ws.spectrum(0), ws.image(0));
+  if (w & 2) convolver_->inverse_fft(ws.spectrum(1), ws.image(1));
 }
 
 void GalaxyRenderer::render(const GalaxyParams& p, RenderWorkspace& ws, double* disc,

@@ -18,8 +18,7 @@ struct KernelInputs {
   const double* weights_bulge;  // may equal weights_disc
   const double* phase_x;        // e^{-2πi m x0 / N}, indexed by m (already offset to m = 0)
   const double* phase_y;
-  const double* template_disc;  // TemplateBank coefficients
-  const double* template_bulge;
+  const double* table;  // TemplateBank::render_table(): disc and bulge cubics interleaved
   int intervals;
   double inverse_step;
   double q0, q1, q2;  // κ² = q0 mx² + q1 mx my + q2 my²

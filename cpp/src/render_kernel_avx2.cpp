@@ -14,27 +14,33 @@ namespace lensmc::detail {
 
 namespace {
 
-/// Template values at four κ: the same operations as interpolate_template, lane by lane.
-inline __m256d interpolate4(const double* coefficients, __m256d kappa, __m256d inverse_step,
-                            __m256d top) {
+/// Template values of both components at four κ: the same operations as
+/// interpolate_render_table, lane by lane. Each lane's interval is one 64-byte row of the
+/// table (disc cubic, bulge cubic), loaded whole and transposed into coefficient vectors:
+/// far fewer loads than gathering coefficient by coefficient.
+inline void interpolate4(const double* table, __m256d kappa, __m256d inverse_step, __m256d top,
+                         __m256d& disc, __m256d& bulge) {
   const __m256d t = _mm256_min_pd(_mm256_mul_pd(kappa, inverse_step), top);
   const __m128i i = _mm256_cvttpd_epi32(t);
   const __m256d f = _mm256_sub_pd(t, _mm256_cvtepi32_pd(i));
-  const __m128i index = _mm_add_epi32(_mm_slli_epi32(i, 2), _mm_slli_epi32(i, 1));  // 6 i
-  // The masked form with an explicit zero source: the plain gather leaves it undefined.
-  const __m256d zero = _mm256_setzero_pd();
-  const __m256d all = _mm256_castsi256_pd(_mm256_set1_epi64x(-1));
-  const __m256d c0 = _mm256_mask_i32gather_pd(zero, coefficients + 0, index, all, 8);
-  const __m256d c1 = _mm256_mask_i32gather_pd(zero, coefficients + 1, index, all, 8);
-  const __m256d c2 = _mm256_mask_i32gather_pd(zero, coefficients + 2, index, all, 8);
-  const __m256d c3 = _mm256_mask_i32gather_pd(zero, coefficients + 3, index, all, 8);
-  const __m256d c4 = _mm256_mask_i32gather_pd(zero, coefficients + 4, index, all, 8);
-  const __m256d c5 = _mm256_mask_i32gather_pd(zero, coefficients + 5, index, all, 8);
-  const __m256d f2 = _mm256_mul_pd(f, f);
-  const __m256d low = _mm256_add_pd(c0, _mm256_mul_pd(f, c1));
-  const __m256d mid = _mm256_add_pd(c2, _mm256_mul_pd(f, c3));
-  const __m256d high = _mm256_add_pd(c4, _mm256_mul_pd(f, c5));
-  return _mm256_add_pd(low, _mm256_mul_pd(f2, _mm256_add_pd(mid, _mm256_mul_pd(f2, high))));
+  alignas(16) int index[4];
+  _mm_store_si128(reinterpret_cast<__m128i*>(index), i);
+  const double* row[4];
+  for (int l = 0; l < 4; ++l) row[l] = table + 8 * static_cast<std::size_t>(index[l]);
+  auto horner = [&](int offset) {
+    const __m256d r0 = _mm256_loadu_pd(row[0] + offset), r1 = _mm256_loadu_pd(row[1] + offset);
+    const __m256d r2 = _mm256_loadu_pd(row[2] + offset), r3 = _mm256_loadu_pd(row[3] + offset);
+    const __m256d t0 = _mm256_unpacklo_pd(r0, r1), t1 = _mm256_unpackhi_pd(r0, r1);
+    const __m256d t2 = _mm256_unpacklo_pd(r2, r3), t3 = _mm256_unpackhi_pd(r2, r3);
+    const __m256d c0 = _mm256_permute2f128_pd(t0, t2, 0x20);
+    const __m256d c1 = _mm256_permute2f128_pd(t1, t3, 0x20);
+    const __m256d c2 = _mm256_permute2f128_pd(t0, t2, 0x31);
+    const __m256d c3 = _mm256_permute2f128_pd(t1, t3, 0x31);
+    return _mm256_add_pd(
+        c0, _mm256_mul_pd(f, _mm256_add_pd(c1, _mm256_mul_pd(f, _mm256_add_pd(c2, _mm256_mul_pd(f, c3))))));
+  };
+  disc = horner(0);
+  bulge = horner(4);
 }
 
 /// (a × b) for two interleaved complex pairs, as the scalar code: (ar br - ai bi, ar bi + ai br).
@@ -79,15 +85,17 @@ void run_loop(const KernelInputs& in) {
       const __m256d h01 = complex_multiply(_mm256_loadu_pd(ex + 2 * j), ey);
       const __m256d h23 = complex_multiply(_mm256_loadu_pd(ex + 2 * j + 4), ey);
       __m256d zd01 = _mm256_setzero_pd(), zd23 = _mm256_setzero_pd();
+      __m256d vd, vb;
+      interpolate4(in.table, kappa, inverse_step, top, vd, vb);
       if constexpr (Disc) {
-        const __m256d v = interpolate4(in.template_disc, kappa, inverse_step, top);
+        const __m256d v = vd;
         zd01 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j), h01);
         zd23 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j + 4), h23);
         accumulate_pair(od + 2 * j, _mm256_permute4x64_pd(v, 0b01010000), zd01);
         accumulate_pair(od + 2 * j + 4, _mm256_permute4x64_pd(v, 0b11111010), zd23);
       }
       if constexpr (Bulge) {
-        const __m256d v = interpolate4(in.template_bulge, kappa, inverse_step, top);
+        const __m256d v = vb;
         __m256d zb01, zb23;
         if (Disc && shared_psf) {
           zb01 = zd01;
@@ -106,17 +114,15 @@ void run_loop(const KernelInputs& in) {
       const double kappa = std::sqrt((a * mx + b) * mx + c);
       const double hr = ex[2 * j] * eyr - ex[2 * j + 1] * eyi;
       const double hi = ex[2 * j] * eyi + ex[2 * j + 1] * eyr;
+      double vd1, vb1;
+      interpolate_render_table(in.table, in.intervals, in.inverse_step, kappa, vd1, vb1);
       if constexpr (Disc) {
-        const double v =
-            interpolate_template(in.template_disc, in.intervals, in.inverse_step, kappa);
-        od[2 * j] += v * (w_d[2 * j] * hr - w_d[2 * j + 1] * hi);
-        od[2 * j + 1] += v * (w_d[2 * j] * hi + w_d[2 * j + 1] * hr);
+        od[2 * j] += vd1 * (w_d[2 * j] * hr - w_d[2 * j + 1] * hi);
+        od[2 * j + 1] += vd1 * (w_d[2 * j] * hi + w_d[2 * j + 1] * hr);
       }
       if constexpr (Bulge) {
-        const double v =
-            interpolate_template(in.template_bulge, in.intervals, in.inverse_step, kappa);
-        ob[2 * j] += v * (w_b[2 * j] * hr - w_b[2 * j + 1] * hi);
-        ob[2 * j + 1] += v * (w_b[2 * j] * hi + w_b[2 * j + 1] * hr);
+        ob[2 * j] += vb1 * (w_b[2 * j] * hr - w_b[2 * j + 1] * hi);
+        ob[2 * j + 1] += vb1 * (w_b[2 * j] * hi + w_b[2 * j + 1] * hr);
       }
     }
     p += static_cast<std::size_t>(run.length);

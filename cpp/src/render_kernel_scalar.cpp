@@ -30,17 +30,15 @@ void run_loop(const KernelInputs& in) {
       const double kappa = std::sqrt((a * mx + b) * mx + c);
       const double hr = ex[2 * j] * eyr - ex[2 * j + 1] * eyi;
       const double hi = ex[2 * j] * eyi + ex[2 * j + 1] * eyr;
+      double vd, vb;
+      interpolate_render_table(in.table, in.intervals, in.inverse_step, kappa, vd, vb);
       if constexpr (Disc) {
-        const double v =
-            interpolate_template(in.template_disc, in.intervals, in.inverse_step, kappa);
-        od[2 * j] += v * (w_d[2 * j] * hr - w_d[2 * j + 1] * hi);
-        od[2 * j + 1] += v * (w_d[2 * j] * hi + w_d[2 * j + 1] * hr);
+        od[2 * j] += vd * (w_d[2 * j] * hr - w_d[2 * j + 1] * hi);
+        od[2 * j + 1] += vd * (w_d[2 * j] * hi + w_d[2 * j + 1] * hr);
       }
       if constexpr (Bulge) {
-        const double v =
-            interpolate_template(in.template_bulge, in.intervals, in.inverse_step, kappa);
-        ob[2 * j] += v * (w_b[2 * j] * hr - w_b[2 * j + 1] * hi);
-        ob[2 * j + 1] += v * (w_b[2 * j] * hi + w_b[2 * j + 1] * hr);
+        ob[2 * j] += vb * (w_b[2 * j] * hr - w_b[2 * j + 1] * hi);
+        ob[2 * j + 1] += vb * (w_b[2 * j] * hi + w_b[2 * j + 1] * hr);
       }
     }
     p += static_cast<std::size_t>(run.length);

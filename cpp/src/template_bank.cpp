@@ -160,6 +160,48 @@ TemplateBank::TemplateBank(const ProfileConfig& config) : config_(config) {
       p[5] = 6.0 * delta - 3.0 * dg + 0.5 * ds;
     }
   }
+  build_render_table();
+}
+
+void TemplateBank::build_render_table() {
+  // Values and κ-derivatives of the quintic at the fine nodes, then one cubic Hermite piece
+  // per fine interval; derivatives are scaled to the fine local variable (× h_fine).
+  const int r = kRenderRefinement;
+  const std::size_t fine = intervals_ * r;
+  std::vector<double> value[2], slope[2];
+  for (int comp = 0; comp < 2; ++comp) {
+    value[comp].resize(fine + 1);
+    slope[comp].resize(fine + 1);
+    const double* coef = coefficients_[comp].data();
+    for (std::size_t j = 0; j <= fine; ++j) {
+      const std::size_t i = std::min(j / r, intervals_ - 1);
+      const double f = static_cast<double>(j - i * r) / r;
+      const double* c = coef + kCoefficients * i;
+      value[comp][j] = c[0] + f * (c[1] + f * (c[2] + f * (c[3] + f * (c[4] + f * c[5]))));
+      const double d = c[1] + f * (2 * c[2] + f * (3 * c[3] + f * (4 * c[4] + f * 5 * c[5])));
+      slope[comp][j] = d / r;
+    }
+  }
+  render_table_.assign(8 * (fine + 1), 0.0);
+  for (std::size_t j = 0; j < fine; ++j) {
+    for (int comp = 0; comp < 2; ++comp) {
+      const double y0 = value[comp][j], y1 = value[comp][j + 1];
+      const double g0 = slope[comp][j], g1 = slope[comp][j + 1];
+      double* c = render_table_.data() + 8 * j + 4 * comp;
+      c[0] = y0;
+      c[1] = g0;
+      c[2] = 3.0 * (y1 - y0) - 2.0 * g0 - g1;
+      c[3] = 2.0 * (y0 - y1) + g0 + g1;
+    }
+  }
+}
+
+double TemplateBank::render_value(Component component, double kappa) const {
+  detail::require(std::isfinite(kappa) && kappa >= 0, "kappa", "must be finite and >= 0");
+  double disc = 0.0, bulge = 0.0;
+  detail::interpolate_render_table(render_table(), render_intervals(), render_inverse_step(),
+                                   kappa, disc, bulge);
+  return component == Component::disc ? disc : bulge;
 }
 
 double TemplateBank::value(Component component, double kappa) const {

@@ -7,6 +7,8 @@ pybind11_add_module(_core MODULE
   bind_errors.cpp
   bind_template_bank.cpp
   bind_psf_convolver.cpp
-  bind_galaxy_renderer.cpp)
+  bind_galaxy_renderer.cpp
+  bind_likelihood.cpp
+  bind_measure.cpp)
 target_link_libraries(_core PRIVATE lensmc::lensmc)
 install(TARGETS _core LIBRARY DESTINATION lensmc)

@@ -9,5 +9,7 @@ void bind_errors(pybind11::module_& m);
 void bind_template_bank(pybind11::module_& m);
 void bind_psf_convolver(pybind11::module_& m);
 void bind_galaxy_renderer(pybind11::module_& m);
+void bind_likelihood(pybind11::module_& m);
+void bind_measure(pybind11::module_& m);
 
 }  // namespace lensmc::python

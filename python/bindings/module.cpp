@@ -9,4 +9,6 @@ PYBIND11_MODULE(_core, m) {
   lensmc::python::bind_template_bank(m);
   lensmc::python::bind_psf_convolver(m);
   lensmc::python::bind_galaxy_renderer(m);
+  lensmc::python::bind_likelihood(m);
+  lensmc::python::bind_measure(m);
 }

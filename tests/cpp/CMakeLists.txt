@@ -18,3 +18,13 @@ add_test(NAME find_package_consumer
     -DCONSUMER_SOURCE_DIR=${CMAKE_CURRENT_SOURCE_DIR}/consumer
     -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/consumer_check
     -P ${CMAKE_CURRENT_SOURCE_DIR}/run_consumer.cmake)
+
+# The embedding example (examples/, a standalone project) built against the installed
+# package and run: measures one simulated galaxy through the public C++ API only.
+add_test(NAME example_measure_one_galaxy
+  COMMAND ${CMAKE_COMMAND}
+    -DLENSMC_BUILD_DIR=${PROJECT_BINARY_DIR}
+    -DCONSUMER_SOURCE_DIR=${PROJECT_SOURCE_DIR}/examples
+    -DWORK_DIR=${CMAKE_CURRENT_BINARY_DIR}/example_check
+    -DCONSUMER_EXECUTABLE=measure_one_galaxy
+    -P ${CMAKE_CURRENT_SOURCE_DIR}/run_consumer.cmake)

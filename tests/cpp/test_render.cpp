@@ -274,12 +274,13 @@ TEST(Render, CentroidFollowsInverseJacobian) {
         const Moments m = moments(render(r, GalaxyParams{0.2, -0.1, 0.15, du, dv}, c), n);
         double x0, y0;
         expected_centre(j, n, du, dv, x0, y0);
-        EXPECT_NEAR(m.x, x0, 1e-9) << "du=" << du << " dv=" << dv;
-        EXPECT_NEAR(m.y, y0, 1e-9) << "du=" << du << " dv=" << dv;
+        // 1e-8 px: the render table's cubic interpolation leaves ~3e-9 px.
+        EXPECT_NEAR(m.x, x0, 1e-8) << "du=" << du << " dv=" << dv;
+        EXPECT_NEAR(m.y, y0, 1e-8) << "du=" << du << " dv=" << dv;
         const Moments s = moments(render(shifted, GalaxyParams{0.2, -0.1, 0.15, du, dv}, c), n);
         expected_centre(j, n, du + 0.04, dv - 0.07, x0, y0);
-        EXPECT_NEAR(s.x, x0, 1e-9);
-        EXPECT_NEAR(s.y, y0, 1e-9);
+        EXPECT_NEAR(s.x, x0, 1e-8);
+        EXPECT_NEAR(s.y, y0, 1e-8);
       }
     }
   }
@@ -321,7 +322,8 @@ TEST(Render, SecondMomentsFollowEllipticityAndJacobian) {
         const double xy = t11 * a[2] + t12 * a[3];
         const double yy = t21 * a[2] + t22 * a[3] + psf_yy;
         const Moments m = moments(render(r, GalaxyParams{e1, e2, re, 0.03, -0.02}, c), n);
-        const double tol = 1e-8 * (xx + yy);
+        // 1e-7 relative: the render table's cubics leave ~3e-8 (the quintic table 1e-9).
+        const double tol = 1e-7 * (xx + yy);
         EXPECT_NEAR(m.xx, xx, tol) << "e=(" << e1 << "," << e2 << ") dudx=" << j.dudx;
         EXPECT_NEAR(m.yy, yy, tol) << "e=(" << e1 << "," << e2 << ") dudx=" << j.dudx;
         EXPECT_NEAR(m.xy, xy, tol) << "e=(" << e1 << "," << e2 << ") dudx=" << j.dudx;

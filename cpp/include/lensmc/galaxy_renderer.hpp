@@ -55,6 +55,13 @@ class GalaxyRenderer {
   void render(const GalaxyParams& params, RenderWorkspace& workspace,
               Components which = Components::both) const;
 
+  /// Only the Fourier half-spectra: afterwards workspace.spectrum(c) holds, for each component
+  /// requested, the N × (N/2 + 1) coefficients X(k) with image(x) = Σ_k X(k) e^{2πi k·x/N}
+  /// over the Hermitian-complete k (FFTW's unnormalised inverse real transform). For sums over
+  /// pixels that Parseval's theorem can do in Fourier space, this skips the inverse FFTs.
+  void render_spectrum(const GalaxyParams& params, RenderWorkspace& workspace,
+                       Components which = Components::both) const;
+
   /// Render and copy into caller buffers of N × N doubles (either may be null: not rendered).
   void render(const GalaxyParams& params, RenderWorkspace& workspace, double* disc,
               double* bulge) const;

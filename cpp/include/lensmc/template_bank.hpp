@@ -55,6 +55,9 @@ class TemplateBank {
   /// Interpolated template value at κ = k r_e (κ ≥ 0; 0 beyond kappa_max).
   double value(Component component, double kappa) const;
 
+  /// The value the renderer uses at κ: the render table's cubic (see render_table()).
+  double render_value(Component component, double kappa) const;
+
   /// The transform computed directly by quadrature at κ (slow; for checks and tests).
   double exact(Component component, double kappa) const;
 
@@ -74,11 +77,27 @@ class TemplateBank {
   /// 1 / kappa_step.
   double inverse_step() const { return inverse_step_; }
 
+  /// Render-table intervals per interval of the main table.
+  static constexpr int kRenderRefinement = 5;
+  /// The table the render loop reads: cubic Hermite pieces on a grid kRenderRefinement times
+  /// finer than kappa_step, built from the quintic interpolant (values and derivatives), with
+  /// disc and bulge interleaved so that one 64-byte line serves both components:
+  /// [d0 d1 d2 d3 b0 b1 b2 b3] per interval, lowest order first in the local variable
+  /// f = κ · render_inverse_step() - i. render_intervals() + 1 intervals, the last all zero.
+  /// Cubics on the finer grid cost fewer operations and loads per lookup than quintics on the
+  /// coarse one, at the same accuracy (|error| < 2e-9, measured in the tests).
+  const double* render_table() const { return render_table_.data(); }
+  int render_intervals() const { return static_cast<int>(intervals_) * kRenderRefinement; }
+  double render_inverse_step() const { return inverse_step_ * kRenderRefinement; }
+
  private:
+  void build_render_table();
+
   ProfileConfig config_;
   std::size_t intervals_ = 0;
   double inverse_step_ = 0.0;
   std::vector<double> coefficients_[2];
+  std::vector<double> render_table_;
   double flux_fraction_[2] = {0.0, 0.0};
 };
 
@@ -95,6 +114,18 @@ inline double interpolate_template(const double* coefficients, std::size_t inter
   // Estrin's scheme: a shorter dependency chain than Horner's.
   const double f2 = f * f;
   return (c[0] + f * c[1]) + f2 * ((c[2] + f * c[3]) + f2 * (c[4] + f * c[5]));
+}
+
+/// Evaluate both components of the render table at κ (inline for the render loop): the same
+/// clamping as interpolate_template, then Horner's scheme on each cubic.
+inline void interpolate_render_table(const double* table, int intervals, double inverse_step,
+                                     double kappa, double& disc, double& bulge) {
+  const double t = std::min(kappa * inverse_step, static_cast<double>(intervals));
+  const int i = static_cast<int>(t);
+  const double f = t - i;
+  const double* c = table + 8 * static_cast<std::size_t>(i);
+  disc = c[0] + f * (c[1] + f * (c[2] + f * c[3]));
+  bulge = c[4] + f * (c[5] + f * (c[6] + f * c[7]));
 }
 }  // namespace detail
 

@@ -1,0 +1,129 @@
+#include <lensmc/errors.hpp>
+#include <lensmc/measure.hpp>
+#include <pybind11/eigen.h>
+#include <pybind11/numpy.h>
+#include <pybind11/stl.h>
+
+#include "bindings.hpp"
+
+namespace py = pybind11;
+
+namespace lensmc::python {
+
+namespace {
+
+py::dict to_dict(const ObjectMeasurement& r) {
+  py::dict d;
+  d["id"] = r.id;
+  d["e1"] = r.e1;
+  d["e2"] = r.e2;
+  d["re"] = r.re;
+  d["du"] = r.du;
+  d["dv"] = r.dv;
+  d["flux_disc"] = r.flux_disc;
+  d["flux_bulge"] = r.flux_bulge;
+  d["flux"] = r.flux;
+  d["bulge_fraction"] = r.bulge_fraction;
+  d["e_covariance"] = Eigen::Matrix2d(r.e_covariance);
+  d["e_var"] = r.e_var;
+  d["weight"] = r.weight;
+  d["weight_kids"] = r.weight_kids;
+  d["snr"] = r.snr;
+  d["chi2"] = r.chi2;
+  d["dof"] = r.dof;
+  d["chi2_background"] = r.chi2_background;
+  d["dof_background"] = r.dof_background;
+  d["ftest_pvalue"] = r.ftest_pvalue;
+  d["acceptance"] = r.acceptance;
+  d["autocorrelation_time"] = Eigen::VectorXd(r.autocorrelation_time);
+  d["effective_samples"] = Eigen::VectorXd(r.effective_samples);
+  d["map"] = std::vector<double>(r.map, r.map + 7);
+  d["likelihood_calls"] = r.likelihood_calls;
+  d["optimiser_calls"] = r.optimiser_calls;
+  d["flags"] = r.flags;
+  d["chain"] = Eigen::MatrixXd(r.chain);
+  return d;
+}
+
+}  // namespace
+
+void bind_measure(py::module_& m) {
+  py::enum_<SamplerKind>(m, "SamplerKind")
+      .value("tempered_metropolis", SamplerKind::tempered_metropolis)
+      .value("affine_ensemble", SamplerKind::affine_ensemble)
+      .value("parallel_tempering", SamplerKind::parallel_tempering);
+
+  py::class_<SamplerConfig>(m, "SamplerConfig")
+      .def(py::init<>())
+      .def_readwrite("kind", &SamplerConfig::kind)
+      .def_readwrite("burn_in", &SamplerConfig::burn_in)
+      .def_readwrite("samples", &SamplerConfig::samples)
+      .def_readwrite("heat", &SamplerConfig::heat)
+      .def_readwrite("cool_steps", &SamplerConfig::cool_steps)
+      .def_readwrite("restart_after_cooling", &SamplerConfig::restart_after_cooling)
+      .def_readwrite("adapt_every", &SamplerConfig::adapt_every)
+      .def_readwrite("initial_scale", &SamplerConfig::initial_scale)
+      .def_readwrite("proposal_scale", &SamplerConfig::proposal_scale)
+      .def_readwrite("ensemble_walkers", &SamplerConfig::ensemble_walkers)
+      .def_readwrite("ensemble_stretch", &SamplerConfig::ensemble_stretch)
+      .def_readwrite("pt_temperatures", &SamplerConfig::pt_temperatures)
+      .def_readwrite("pt_ladder_ratio", &SamplerConfig::pt_ladder_ratio)
+      .def_readwrite("pt_swap_interval", &SamplerConfig::pt_swap_interval)
+      .def("validate", &SamplerConfig::validate);
+
+  py::class_<OptimiserConfig>(m, "OptimiserConfig")
+      .def(py::init<>())
+      .def_readwrite("powell_evaluations", &OptimiserConfig::powell_evaluations)
+      .def_readwrite("simplex_evaluations", &OptimiserConfig::simplex_evaluations)
+      .def_readwrite("tolerance", &OptimiserConfig::tolerance)
+      .def_readwrite("simplex_restarts", &OptimiserConfig::simplex_restarts)
+      .def("validate", &OptimiserConfig::validate);
+
+  py::class_<MeasureConfig>(m, "MeasureConfig")
+      .def(py::init<>())
+      .def_readwrite("prior", &MeasureConfig::prior)
+      .def_readwrite("optimiser", &MeasureConfig::optimiser)
+      .def_readwrite("sampler", &MeasureConfig::sampler)
+      .def_readwrite("map_only", &MeasureConfig::map_only)
+      .def_readwrite("initial_re", &MeasureConfig::initial_re)
+      .def_readwrite("shape_noise", &MeasureConfig::shape_noise)
+      .def_readwrite("star_size_cut", &MeasureConfig::star_size_cut)
+      .def_readwrite("kids_e_max", &MeasureConfig::kids_e_max)
+      .def_readwrite("ftest_alpha", &MeasureConfig::ftest_alpha)
+      .def_readwrite("min_acceptance", &MeasureConfig::min_acceptance)
+      .def_readwrite("resolve_bulge_mode", &MeasureConfig::resolve_bulge_mode)
+      .def_readwrite("keep_chain", &MeasureConfig::keep_chain)
+      .def_readwrite("seed", &MeasureConfig::seed)
+      .def("validate", &MeasureConfig::validate);
+
+  py::dict flags;
+  flags["NO_DATA"] = static_cast<std::uint32_t>(kFlagNoData);
+  flags["OPTIMISER_FAILED"] = static_cast<std::uint32_t>(kFlagOptimiserFailed);
+  flags["SAMPLER_FAILED"] = static_cast<std::uint32_t>(kFlagSamplerFailed);
+  flags["LOW_ACCEPTANCE"] = static_cast<std::uint32_t>(kFlagLowAcceptance);
+  flags["BAD_FIT"] = static_cast<std::uint32_t>(kFlagBadFit);
+  flags["NO_BACKGROUND"] = static_cast<std::uint32_t>(kFlagNoBackground);
+  flags["AT_PRIOR_BOUND"] = static_cast<std::uint32_t>(kFlagAtPriorBound);
+  flags["BULGE_MODE_SWAPPED"] = static_cast<std::uint32_t>(kFlagBulgeModeSwapped);
+  flags["NON_FINITE"] = static_cast<std::uint32_t>(kFlagNonFinite);
+  m.attr("MEASUREMENT_FLAGS") = flags;
+  m.attr("FLAGS_VERSION") = kFlagsVersion;
+
+  m.def(
+      "measure_group",
+      [](const Likelihood& likelihood, const std::vector<std::uint64_t>& ids,
+         const MeasureConfig& config) {
+        std::vector<ObjectMeasurement> results;
+        {
+          py::gil_scoped_release release;
+          results = measure_group(likelihood, ids, config);
+        }
+        py::list out;
+        for (const auto& r : results) out.append(to_dict(r));
+        return out;
+      },
+      py::arg("likelihood"), py::arg("ids"), py::arg("config"),
+      "Measure one object group; returns one dict per object.");
+}
+
+}  // namespace lensmc::python

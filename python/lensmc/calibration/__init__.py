@@ -1,0 +1,50 @@
+"""Calibration of shear measurements on simulations with known shear.
+
+Catalogue matching to the input truth, star/galaxy separation metrics, and the shear-bias
+analysis of the paper (Sect. 4 and App. E): m and c per component, their split into
+measurement and selection terms, binned bias, and PSF leakage α.
+"""
+
+from .bias import (
+    MAGNITUDE_BINS,
+    BiasSplit,
+    LinearFit,
+    PSFLeakage,
+    ShearBias,
+    bias_split,
+    binned_shear_bias,
+    fit_line,
+    psf_leakage,
+    shear_bias,
+    sheared_ellipticity,
+)
+from .matching import MATCH_RADIUS, CatalogueMatch, match_catalogues
+from .selection import (
+    STAR_GALAXY_THRESHOLD,
+    ROCCurve,
+    StarGalaxyMetrics,
+    roc_curve,
+    star_galaxy_metrics,
+)
+
+__all__ = [
+    "MAGNITUDE_BINS",
+    "MATCH_RADIUS",
+    "STAR_GALAXY_THRESHOLD",
+    "BiasSplit",
+    "CatalogueMatch",
+    "LinearFit",
+    "PSFLeakage",
+    "ROCCurve",
+    "ShearBias",
+    "StarGalaxyMetrics",
+    "bias_split",
+    "binned_shear_bias",
+    "fit_line",
+    "match_catalogues",
+    "psf_leakage",
+    "roc_curve",
+    "shear_bias",
+    "sheared_ellipticity",
+    "star_galaxy_metrics",
+]

@@ -1,0 +1,271 @@
+"""Simulating patches: population, shear, clones, PSF, exposures and the truth catalogue.
+
+For each patch: one constant shear g of modulus |g| and random angle; one PSF (the user's,
+the constant model, or a model with a random ellipticity); a population of galaxies and
+stars at positions given by the layout. Each clone of the patch rotates the galaxies'
+intrinsic ellipticities and shares everything else; the shear turns the intrinsic
+ellipticity ε into ε_s = (ε + g)/(1 + g* ε) and scales r_e to keep the area (stars are
+not sheared). Each clone is observed in the patch's exposures, each with its own dither,
+WCS and noise.
+
+Random numbers come from independent streams, each seeded from (seed, patch, stream, ...)
+by numpy's SeedSequence: the scene of a patch (shear, PSF, population, layout, dithers)
+from (seed, patch, 0) and the noise of an exposure from (seed, patch, 1, clone, exposure).
+A patch's files therefore depend only on the seed and the configuration, not on how many
+other patches are simulated or in which order, and the same seed gives identical files.
+"""
+
+import json
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import List
+
+import numpy as np
+from astropy.table import Table, vstack
+
+from ..errors import InvalidArgumentError
+from ..rendering import TemplateBank
+from .config import SimulationConfig
+from .galsim_profiles import GalSimStampRenderer
+from .layout import place_objects
+from .noise import background_adu, background_variance_adu, bias_adu, expose
+from .population import draw_sources
+from .psf_models import diffraction_psf, load_psf
+from .scene import LensMCStampRenderer, paint_exposure, stamp_sizes
+from .shear import random_shear, rotate_ellipticity, shear_ellipticity, sheared_size
+from .wcs import dither_offsets, exposure_wcs, local_jacobians
+from .writer import write_exposure, write_psf, write_truth, write_weight
+
+__all__ = ["ExposureFiles", "SimulationResult", "simulate_field"]
+
+_SCENE_STREAM, _NOISE_STREAM = 0, 1
+
+
+@dataclass
+class ExposureFiles:
+    """The files of one simulated exposure."""
+
+    patch: int
+    clone: int
+    exposure: int
+    image: Path
+    weight: Path
+    psf: Path
+
+
+@dataclass
+class SimulationResult:
+    """What :func:`simulate_field` wrote.
+
+    Attributes
+    ----------
+    output_dir : pathlib.Path
+    exposures : list of ExposureFiles
+        In the order (patch, clone, exposure).
+    psfs : list of pathlib.Path
+        One PSF file per patch.
+    truth_path, config_path : pathlib.Path
+        The truth catalogue (FITS) and the configuration with the seed (JSON).
+    truth : astropy.table.Table
+        The truth catalogue: one row per object and clone (columns in :func:`simulate_field`).
+    """
+
+    output_dir: Path
+    exposures: List[ExposureFiles]
+    psfs: List[Path]
+    truth_path: Path
+    config_path: Path
+    truth: Table
+
+
+def simulate_field(config=None, output_dir=".", seed=0, workers=None):
+    """Simulate patches of Euclid-VIS-like exposures with known shear.
+
+    Parameters
+    ----------
+    config : SimulationConfig, optional
+        Defaults to ``SimulationConfig()``: one grid patch of 100 galaxies and 20 stars,
+        4 clones, 4 exposures.
+    output_dir : path-like
+        Created if needed; existing files of the same names are overwritten.
+    seed : int
+        Non-negative seed of every random number of the run.
+    workers : int, optional
+        Threads that paint, expose and write exposures concurrently; default: the number
+        of CPUs (at most 8). The files do not depend on it.
+
+    Returns
+    -------
+    SimulationResult
+
+    Notes
+    -----
+    Files: ``patchPPP_cloneC_expE.fits`` (image, ADU), ``patchPPP_cloneC_expE_weight.fits``,
+    ``patchPPP_psf.fits``, ``truth.fits`` and ``config.json`` (header keys in
+    :mod:`lensmc.simulation.writer`).
+
+    Truth columns: OBJECT_ID (unique, from 1), SOURCE_ID (the object within its patch,
+    shared by its clones), PATCH_ID, CLONE_ID, IS_STAR, RA and DEC (deg), X and Y (0-based
+    pixel position in each exposure, one entry per exposure), G1 and G2 (the patch's
+    shear), E1_INTRINSIC, E2_INTRINSIC (after the clone's rotation), E1_SHEARED,
+    E2_SHEARED (as rendered), RE_INTRINSIC and RE (rendered disc scale length, arcsec),
+    BULGE_FRAC, MAG, FLUX (e-/s), STAMP_SIZE (pixels), PSF_E1 and PSF_E2 (the patch PSF's
+    adaptive-moment ellipticity). Ellipticities and shears are on the tangent plane (u
+    west, v north), which is the pixel frame of these images.
+    """
+    config = SimulationConfig() if config is None else config
+    config.validate()
+    if int(seed) != seed or seed < 0:
+        raise InvalidArgumentError(f"seed: expected a non-negative integer, got {seed!r}")
+    seed = int(seed)
+    if workers is None:
+        workers = min(8, os.cpu_count() or 1)
+    elif int(workers) != workers or workers < 1:
+        raise InvalidArgumentError(f"workers: expected a positive integer, got {workers!r}")
+    output_dir = Path(output_dir)
+    output_dir.mkdir(parents=True, exist_ok=True)
+    model = config.galaxy_model
+    bank = TemplateBank(disc_truncation=model.disc_truncation,
+                        bulge_sersic_index=model.bulge_sersic_index,
+                        bulge_size_ratio=model.bulge_size_ratio,
+                        bulge_truncation=model.bulge_truncation)
+    shared_psf = None
+    if config.psf.file is not None:
+        shared_psf = load_psf(config.psf.file, config.psf.oversampling)
+    elif config.psf.variation == "constant":
+        shared_psf = diffraction_psf(config.psf, config.psf.e1, config.psf.e2,
+                                     config.instrument.pixel_scale)
+    exposures, psfs, tables = [], [], []
+    first_id = 1
+    for patch in range(config.n_patches):
+        files, psf_path, table = _simulate_patch(patch, config, seed, bank, shared_psf,
+                                                 output_dir, first_id, workers)
+        exposures += files
+        psfs.append(psf_path)
+        tables.append(table)
+        first_id += len(table)
+    truth = vstack(tables, metadata_conflicts="silent")
+    truth.meta.update({"SEED": seed, "NPATCH": config.n_patches, "NCLONE": config.shear.n_clones})
+    truth_path = output_dir / "truth.fits"
+    write_truth(truth_path, truth)
+    config_path = output_dir / "config.json"
+    config_path.write_text(json.dumps({"seed": seed, "config": config.to_dict()}, indent=2,
+                                      sort_keys=True) + "\n")
+    return SimulationResult(output_dir, exposures, psfs, truth_path, config_path, truth)
+
+
+def _rng(seed, *key):
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def _simulate_patch(patch, config, seed, bank, psf, output_dir, first_id, workers):
+    """Simulate and write one patch; return its exposure files, PSF path and truth rows."""
+    inst, layout = config.instrument, config.layout
+    rng = _rng(seed, patch, _SCENE_STREAM)
+    g = random_shear(config.shear.magnitude, rng)
+    if psf is None:
+        psf = diffraction_psf(config.psf, rng.uniform(*config.psf.e1_range),
+                              rng.uniform(*config.psf.e2_range), inst.pixel_scale)
+    n_stars = layout.n_stars
+    if n_stars is None:
+        n_stars = round(layout.n_galaxies * layout.star_density / layout.galaxy_density)
+    sources = draw_sources(layout.n_galaxies, n_stars, config.population, inst.zero_point, rng)
+    psf_size = psf.image.shape[0]
+    shape, x_ref, y_ref = place_objects(layout, sources.re, config.galaxy_model, psf_size,
+                                        psf.oversampling, inst.pixel_scale, rng)
+    dithers = dither_offsets(inst.n_exposures, inst.dither, rng)
+
+    ra, dec = exposure_wcs(shape, inst.centre, inst.pixel_scale).wcs_pix2world(x_ref, y_ref, 0)
+    frames = []
+    for dither in dithers:
+        wcs = exposure_wcs(shape, inst.centre, inst.pixel_scale, dither)
+        x, y = wcs.wcs_world2pix(ra, dec, 0)
+        frames.append((wcs, x, y, local_jacobians(wcs, x, y)))
+
+    if config.galaxy_model.renderer == "galsim":
+        renderer = GalSimStampRenderer(psf, config.galaxy_model, bank.config.bulge_sersic_b)
+    else:
+        renderer = LensMCStampRenderer(bank, psf)
+    psf_path = output_dir / f"patch{patch:03d}_psf.fits"
+    write_psf(psf_path, psf, inst, config.psf, patch)
+
+    galaxy = ~sources.is_star
+    electrons = sources.flux * inst.exposure_time
+    jobs, tables = [], []
+    for clone in range(config.shear.n_clones):
+        e_int = rotate_ellipticity(sources.e1 + 1j * sources.e2, clone, config.shear.n_clones)
+        e_obs = np.where(galaxy, shear_ellipticity(e_int, g), 0.0)
+        re = sheared_size(sources.re, e_int, e_obs)
+        sizes = stamp_sizes(re, psf_size, psf.oversampling, inst.pixel_scale)
+        objects = (sizes, electrons, e_obs.real, e_obs.imag, re, sources.bulge_fraction)
+        for exposure, (frame, dither) in enumerate(zip(frames, dithers)):
+            stem = output_dir / f"patch{patch:03d}_clone{clone}_exp{exposure}"
+            files = ExposureFiles(patch, clone, exposure, stem.with_suffix(".fits"),
+                                  stem.with_name(stem.name + "_weight.fits"), psf_path)
+            info = {"PATCH": patch, "CLONE": clone, "EXPNUM": exposure,
+                    "DITHX": (float(dither[0]), "dither along x, pixels"),
+                    "DITHY": (float(dither[1]), "dither along y, pixels"),
+                    "PSFFILE": psf_path.name, "SEED": seed}
+            jobs.append((files, info, shape, renderer, frame, objects, inst,
+                         _rng(seed, patch, _NOISE_STREAM, clone, exposure)))
+        tables.append(_truth_rows(sources, patch, clone, first_id + clone * len(sources), ra,
+                                  dec, frames, g, e_int, e_obs, re, sizes, psf, inst))
+    # GalSim's caches are not meant for concurrent use; our renderer and numpy's generators
+    # (one per exposure) are, and each job writes its own files, so threads change nothing
+    # in the output.
+    workers = 1 if config.galaxy_model.renderer == "galsim" else workers
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        files = list(pool.map(_observe, jobs))
+    return files, psf_path, vstack(tables, metadata_conflicts="silent")
+
+
+def _observe(job):
+    """Paint, expose and write one exposure and its weight map."""
+    files, info, shape, renderer, (wcs, x, y, jacobians), objects, inst, rng = job
+    sizes, electrons, e1, e2, re, bulge_fraction = objects
+    image = paint_exposure(shape, renderer, x, y, jacobians, sizes, electrons, e1, e2, re,
+                           bulge_fraction)
+    write_exposure(files.image, expose(image, inst, rng), wcs, inst, bias_adu(inst),
+                   background_adu(inst), info)
+    write_weight(files.weight, np.full(shape, 1.0 / background_variance_adu(inst)), wcs, inst,
+                 info)
+    return files
+
+
+def _truth_rows(sources, patch, clone, first_id, ra, dec, frames, g, e_int, e_obs, re, sizes,
+                psf, inst):
+    n = len(sources)
+    table = Table()
+    table["OBJECT_ID"] = np.arange(first_id, first_id + n, dtype=np.int64)
+    table["SOURCE_ID"] = np.arange(n, dtype=np.int64)
+    table["PATCH_ID"] = np.full(n, patch, dtype=np.int32)
+    table["CLONE_ID"] = np.full(n, clone, dtype=np.int16)
+    table["IS_STAR"] = sources.is_star
+    table["RA"] = np.asarray(ra)
+    table["DEC"] = np.asarray(dec)
+    table["X"] = np.stack([frame[1] for frame in frames], axis=1)
+    table["Y"] = np.stack([frame[2] for frame in frames], axis=1)
+    table["G1"] = np.full(n, g.real)
+    table["G2"] = np.full(n, g.imag)
+    table["E1_INTRINSIC"] = e_int.real
+    table["E2_INTRINSIC"] = e_int.imag
+    table["E1_SHEARED"] = e_obs.real
+    table["E2_SHEARED"] = e_obs.imag
+    table["RE_INTRINSIC"] = sources.re
+    table["RE"] = re
+    table["BULGE_FRAC"] = sources.bulge_fraction
+    table["MAG"] = sources.magnitude
+    table["FLUX"] = sources.flux
+    table["STAMP_SIZE"] = sizes.astype(np.int32)
+    table["PSF_E1"] = np.full(n, psf.e1)
+    table["PSF_E2"] = np.full(n, psf.e2)
+    for name, unit in (("RA", "deg"), ("DEC", "deg"), ("X", "pix"), ("Y", "pix"),
+                       ("RE_INTRINSIC", "arcsec"), ("RE", "arcsec"), ("MAG", "mag"),
+                       ("STAMP_SIZE", "pix")):
+        table[name].unit = unit
+    # FITS has no unit for electrons: the flux unit goes into the header instead.
+    table.meta.update({"FLUXUNIT": "e-/s", "ZP": inst.zero_point, "PIXSCALE": inst.pixel_scale,
+                       "EXPTIME": inst.exposure_time, "NEXP": inst.n_exposures})
+    return table

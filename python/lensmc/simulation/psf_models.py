@@ -1,0 +1,202 @@
+"""PSF images for the simulations: a user's FITS image or a Euclid-like diffraction model.
+
+The built-in model is the diffraction pattern of a telescope with a centrally obscured
+circular aperture and radial spider vanes, averaged over a broad band, and sheared to a
+small ellipticity. For each wavelength λ the far-field amplitude is the Fourier transform
+of the pupil transmission P,
+
+    E(θ) = Σ_x P(x) exp(-2πi x·θ / λ),      PSF_λ(θ) = |E(θ)|² / (λ² Σ|P|²) dx² δθ²,
+
+evaluated directly on the oversampled output grid by a matrix Fourier transform (a product
+of two small dense matrices with the pupil), so there is no periodic wrap-around of the
+wings and no resampling between wavelengths. The normalisation is Parseval's: each
+monochromatic PSF integrates to 1 over the whole sky before the image crops its wings, so
+the band average weights every wavelength equally (a flat photon spectrum). The pupil is
+rasterised with 4 × 4 sub-samples per pixel to smooth its edges.
+
+The ellipticity: PSF'(θ) = PSF(Aθ) with the unit-determinant A = [[1-e1, -e2], [-e2,
+1+e1]] / sqrt(1 - |e|²) has elliptical isophotes of ellipticity (a-b)/(a+b) = |e| along the
+phase of e1 + i e2, and is the diffraction pattern of the pupil P(A⁻¹ x): the distorted
+pupil is rasterised instead of resampling the PSF.
+
+Images are in the pixel frame (x = column, y = row), oversampled by an integer factor,
+odd-sized and centred on the central pixel, normalised to sum 1 and without the pixel
+response, which is what :class:`lensmc.PSFConvolver` expects.
+"""
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+from astropy.io import fits
+
+from .._arrays import as_image
+from ..errors import InvalidArgumentError
+from .config import ARCSEC_PER_RADIAN
+
+__all__ = ["PSFImage", "diffraction_psf", "load_psf", "adaptive_ellipticity"]
+
+#: Pupil-plane samples across the rasterised pupil, and sub-samples per sample and axis.
+PUPIL_SAMPLES = 256
+PUPIL_SUBSAMPLES = 4
+
+
+@dataclass
+class PSFImage:
+    """A PSF image with what the PSF file's header records about it.
+
+    Attributes
+    ----------
+    image : numpy.ndarray
+        Odd-sized, centred, unit-sum oversampled image in the pixel frame.
+    oversampling : int
+    e1, e2 : float
+        Adaptive-moment ellipticity (a-b)/(a+b) of the image (see adaptive_ellipticity).
+    model : str
+        "diffraction" for the built-in model, "file" for a user image.
+    model_e1, model_e2 : float, optional
+        The built-in model's isophote ellipticity (the distortion applied).
+    source : str, optional
+        The user file's path.
+    """
+
+    image: np.ndarray
+    oversampling: int
+    e1: float
+    e2: float
+    model: str
+    model_e1: Optional[float] = None
+    model_e2: Optional[float] = None
+    source: Optional[str] = None
+
+
+def diffraction_psf(config, e1, e2, pixel_scale):
+    """The built-in Euclid-like PSF (see the module notes).
+
+    Parameters
+    ----------
+    config : PSFConfig
+        Aperture, spiders, band, image size and oversampling.
+    e1, e2 : float
+        Isophote ellipticity to give the PSF, pixel frame.
+    pixel_scale : float
+        Native pixel scale, arcsec.
+
+    Returns
+    -------
+    PSFImage
+    """
+    distortion = _distortion(e1, e2)
+    pupil, spacing = _pupil(config, np.linalg.inv(distortion))
+    x = (np.arange(PUPIL_SAMPLES) - (PUPIL_SAMPLES - 1) / 2.0) * spacing
+    step = pixel_scale / config.oversampling / ARCSEC_PER_RADIAN
+    theta = (np.arange(config.size) - config.size // 2) * step
+    low, high = (w * 1e-9 for w in config.wavelengths)
+    wavelengths = low + (np.arange(config.n_wavelengths) + 0.5) * (high - low) / config.n_wavelengths
+    image = np.zeros((config.size, config.size))
+    power = np.sum(pupil**2)
+    for wavelength in wavelengths:
+        transform = np.exp(-2j * np.pi * np.outer(theta, x) / wavelength)
+        amplitude = (transform @ pupil) @ transform.T
+        image += np.abs(amplitude) ** 2 * (spacing * step / wavelength) ** 2 / power
+    image /= image.sum()
+    measured = adaptive_ellipticity(image)
+    return PSFImage(image, config.oversampling, *measured, model="diffraction",
+                    model_e1=float(e1), model_e2=float(e2))
+
+
+def load_psf(path, oversampling):
+    """Read a user PSF from the primary HDU of a FITS file.
+
+    Parameters
+    ----------
+    path : str or path-like
+    oversampling : int
+        Used unless the header has OVERSAMP.
+
+    Returns
+    -------
+    PSFImage
+        The image normalised to sum 1.
+
+    Raises
+    ------
+    InvalidArgumentError
+        If the image is not 2-D, odd-sized, finite and of positive sum.
+    """
+    with fits.open(path) as hdul:
+        header = hdul[0].header
+        image = as_image(hdul[0].data, "psf.file")
+    oversampling = int(header.get("OVERSAMP", oversampling))
+    if image.shape[0] % 2 == 0 or image.shape[1] % 2 == 0:
+        raise InvalidArgumentError(f"psf.file: {path} is {image.shape[1]} x {image.shape[0]}; "
+                                   "expected odd sides, centred on the central pixel")
+    if not np.all(np.isfinite(image)) or image.sum() <= 0:
+        raise InvalidArgumentError(f"psf.file: {path} must be finite with a positive sum")
+    image /= image.sum()
+    return PSFImage(image, oversampling, *adaptive_ellipticity(image), model="file",
+                    source=str(path))
+
+
+def adaptive_ellipticity(image, tolerance=1e-10, max_iterations=500):
+    """Ellipticity (a-b)/(a+b) of an image from adaptive (elliptical-Gaussian-weighted)
+    second moments about its central pixel.
+
+    The weight's covariance M is iterated to M = 2 Q, Q the weighted moments, which for a
+    Gaussian makes the weight match the image; for any profile with elliptical isophotes
+    the fixed point has the isophotes' shape. With χ = (M_xx - M_yy, 2 M_xy) / tr M the
+    ellipticity is ε = χ / (1 + sqrt(1 - |χ|²)).
+
+    Returns
+    -------
+    (float, float)
+        (e1, e2) in the image's pixel frame (x = column, y = row).
+    """
+    centre = (np.array(image.shape) - 1) / 2.0
+    y, x = np.indices(image.shape, dtype=np.float64)
+    x -= centre[1]
+    y -= centre[0]
+    moments = np.eye(2) * (image.shape[0] / 8.0) ** 2
+    for _ in range(max_iterations):
+        inverse = np.linalg.inv(moments)
+        weighted = image * np.exp(-0.5 * (inverse[0, 0] * x * x + 2 * inverse[0, 1] * x * y
+                                          + inverse[1, 1] * y * y))
+        total = weighted.sum()
+        xx, xy, yy = ((weighted * x * x).sum(), (weighted * x * y).sum(),
+                      (weighted * y * y).sum())
+        updated = 2.0 * np.array([[xx, xy], [xy, yy]]) / total
+        converged = np.max(np.abs(updated - moments)) < tolerance * np.trace(moments)
+        moments = updated
+        if converged:
+            break
+    chi = np.array([moments[0, 0] - moments[1, 1], 2 * moments[0, 1]]) / np.trace(moments)
+    e = chi / (1.0 + np.sqrt(1.0 - chi @ chi))
+    return float(e[0]), float(e[1])
+
+
+def _distortion(e1, e2):
+    """The unit-determinant A with PSF'(θ) = PSF(Aθ) of isophote ellipticity (e1, e2)."""
+    return np.array([[1 - e1, -e2], [-e2, 1 + e1]]) / np.sqrt(1 - e1 * e1 - e2 * e2)
+
+
+def _pupil(config, inverse_distortion):
+    """Rasterised pupil transmission P(A⁻¹ x) and its sample spacing (m)."""
+    # The distorted pupil is stretched by up to the largest singular value of A⁻¹.
+    stretch = np.linalg.svd(inverse_distortion, compute_uv=False).max()
+    spacing = 1.02 * stretch * config.diameter / PUPIL_SAMPLES
+    n = PUPIL_SAMPLES * PUPIL_SUBSAMPLES
+    grid = ((np.arange(n) + 0.5) / PUPIL_SUBSAMPLES - PUPIL_SAMPLES / 2.0) * spacing
+    gy, gx = np.meshgrid(grid, grid, indexing="ij")
+    px = inverse_distortion[0, 0] * gx + inverse_distortion[0, 1] * gy
+    py = inverse_distortion[1, 0] * gx + inverse_distortion[1, 1] * gy
+    radius2 = px * px + py * py
+    outer = config.diameter / 2.0
+    open_ = (radius2 <= outer**2) & (radius2 >= (config.obscuration * outer) ** 2)
+    for k in range(config.n_spiders):
+        angle = np.radians(config.spider_angle) + 2.0 * np.pi * k / config.n_spiders
+        along = px * np.cos(angle) + py * np.sin(angle)
+        across = -px * np.sin(angle) + py * np.cos(angle)
+        open_ &= ~((along > 0) & (np.abs(across) < config.spider_width / 2.0))
+    transmission = open_.reshape(PUPIL_SAMPLES, PUPIL_SUBSAMPLES, PUPIL_SAMPLES,
+                                 PUPIL_SUBSAMPLES).mean(axis=(1, 3))
+    return transmission, spacing

@@ -1,0 +1,114 @@
+"""Painting objects into an exposure: stamp sizes, stamp rendering and placement.
+
+Each object is drawn on its own stamp, centred on the pixel nearest to its position in the
+exposure, with the remaining sub-pixel offset (dx, dy) passed to the renderer as the
+tangent-plane offset (du, dv) = J (dx, dy), J the exposure's local Jacobian at the object:
+the way the measurement will model it. The stamp, scaled to the object's electrons, is
+added to the image, clipped at the edges.
+
+Stamps are the smallest of :data:`~.config.STAMP_SIZES` that span 18 r_e and hold the PSF
+image. A render is periodic over its stamp, so the rare light beyond an edge wraps round
+instead of being lost and a stamp always holds the whole flux.
+"""
+
+import math
+import threading
+
+import numpy as np
+
+from ..rendering import GalaxyRenderer, PSFConvolver
+from .config import STAMP_SIZES, STAMP_SPAN_IN_RE
+
+__all__ = ["stamp_sizes", "LensMCStampRenderer", "paint_exposure"]
+
+
+def stamp_sizes(re, psf_size, oversampling, pixel_scale):
+    """Stamp side (pixels) for each object of disc scale length `re` (arcsec)."""
+    need = np.maximum(STAMP_SPAN_IN_RE * np.asarray(re) / pixel_scale, psf_size / oversampling)
+    return np.asarray(STAMP_SIZES)[np.searchsorted(STAMP_SIZES, need)]
+
+
+class LensMCStampRenderer:
+    """Unit-flux stamps drawn with our GalaxyRenderer, for one PSF.
+
+    Parameters
+    ----------
+    bank : TemplateBank
+        Its bulge settings are the simulated galaxies'.
+    psf : PSFImage
+        The PSF of the exposures to draw.
+
+    Notes
+    -----
+    One PSFConvolver per stamp size is built on first use and kept: it is the expensive
+    part, shared by every object and exposure with this PSF. Safe to use from several
+    threads.
+    """
+
+    def __init__(self, bank, psf):
+        self._bank = bank
+        self._psf = psf
+        self._convolvers = {}
+        self._lock = threading.Lock()
+
+    def _convolver(self, n):
+        with self._lock:
+            if n not in self._convolvers:
+                self._convolvers[n] = PSFConvolver(self._psf.image, stamp_size=n,
+                                                   oversampling=self._psf.oversampling)
+            return self._convolvers[n]
+
+    def render(self, n, jacobian, e1, e2, re, du, dv, bulge_fraction):
+        """An n x n unit-flux stamp of a galaxy (a point source if re = 0), centred on pixel
+        (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec."""
+        renderer = GalaxyRenderer(self._bank, self._convolver(n), jacobian=jacobian)
+        if re == 0.0 or bulge_fraction == 0.0:
+            return renderer.render(re=re, du=du, dv=dv, components="disc")[0]
+        if bulge_fraction == 1.0:
+            return renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="bulge")[1]
+        disc, bulge = renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv)
+        return (1.0 - bulge_fraction) * disc + bulge_fraction * bulge
+
+
+def paint_exposure(shape, renderer, x, y, jacobians, sizes, electrons, e1, e2, re,
+                   bulge_fraction):
+    """The expected object electrons of one exposure.
+
+    Parameters
+    ----------
+    shape : (int, int)
+    renderer : LensMCStampRenderer or GalSimStampRenderer
+    x, y : array_like
+        Objects' 0-based pixel positions in this exposure.
+    jacobians : array_like, shape (n, 2, 2)
+        Local WCS Jacobians at the objects, arcsec/pixel.
+    sizes : array_like of int
+        Stamp sides.
+    electrons : array_like
+        Total expected electrons of each object.
+    e1, e2, re, bulge_fraction : array_like
+        Shapes as rendered (sheared ellipticity and size).
+
+    Returns
+    -------
+    numpy.ndarray
+    """
+    image = np.zeros(shape)
+    for i in range(len(x)):
+        n = int(sizes[i])
+        ix, iy = math.floor(x[i] + 0.5), math.floor(y[i] + 0.5)
+        x0, y0 = ix - n // 2, iy - n // 2
+        if x0 >= shape[1] or y0 >= shape[0] or x0 + n <= 0 or y0 + n <= 0:
+            continue
+        du, dv = jacobians[i] @ np.array([x[i] - ix, y[i] - iy])
+        stamp = renderer.render(n, jacobians[i], e1[i], e2[i], re[i], du, dv, bulge_fraction[i])
+        _add(image, stamp * electrons[i], x0, y0)
+    return image
+
+
+def _add(image, stamp, x0, y0):
+    """Add `stamp` with its pixel (0, 0) at image pixel (x0, y0), clipped to the image."""
+    n = stamp.shape[0]
+    left, bottom = max(0, -x0), max(0, -y0)
+    right, top = min(n, image.shape[1] - x0), min(n, image.shape[0] - y0)
+    image[y0 + bottom:y0 + top, x0 + left:x0 + right] += stamp[bottom:top, left:right]

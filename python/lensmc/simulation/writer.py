@@ -1,0 +1,123 @@
+"""FITS output of a simulation: exposures, weight maps, PSFs and the truth catalogue.
+
+Header keys of an exposure (primary HDU, int32 image in ADU, TAN WCS):
+
+========  ==================================================================
+GAIN      e-/ADU
+EXPTIME   exposure time, s
+MAGZP     AB magnitude zero point of 1 e-/s (also ZP)
+BIAS      bias level in ADU, to subtract first
+SKY       expected sky + dark level above the bias, ADU
+SKYRATE   sky background rate, e-/s/pixel
+DARK      dark current, e-/s/pixel
+RDNOISE   read noise, e-
+PIXSCALE  arcsec/pixel
+DITHX/Y   dither of this exposure, pixels (included in CRPIX)
+PSFFILE   the PSF file of this exposure (same directory)
+PATCH, CLONE, EXPNUM, SEED
+========  ==================================================================
+
+So e-/s = (ADU - BIAS - SKY) × GAIN / EXPTIME and m = -2.5 log10(e-/s) + MAGZP. Weight maps
+(float32) hold the inverse background variance in ADU^-2 with the same WCS.
+
+PSF files (primary HDU, float64): the oversampled image, normalised to sum 1, without the
+pixel response, odd-sized and centred on its central pixel, with
+
+========  ==================================================================
+OVERSAMP  integer oversampling factor relative to the native pixels
+PSFCENTR  'CENTRAL PIXEL': the PSF centre is the central pixel
+PSFCX/CY  that centre in 0-based pixel coordinates of the oversampled image
+PIXSCALE  native pixel scale, arcsec (PSFSCALE: the oversampled one)
+PSF_E1/2  adaptive-moment ellipticity (a-b)/(a+b) in the pixel frame
+PSFMODEL  'DIFFRACTION' (built-in, then MODEL_E1/2, the applied isophote
+          ellipticity, and the aperture keys) or 'FILE' (then SOURCE)
+PIXRESP   F: the pixel response is not included
+========  ==================================================================
+"""
+
+from astropy.io import fits
+
+from .. import __version__
+
+__all__ = ["write_exposure", "write_weight", "write_psf", "write_truth"]
+
+
+def _common(header, instrument):
+    header["PIXSCALE"] = (instrument.pixel_scale, "arcsec/pixel")
+    header["ORIGIN"] = (f"lensmc {__version__}", "simulated by lensmc.simulation")
+
+
+def write_exposure(path, adu, wcs, instrument, bias, sky, info):
+    """Write an exposure.
+
+    Parameters
+    ----------
+    path : path-like
+    adu : numpy.ndarray of int32
+    wcs : astropy.wcs.WCS
+    instrument : InstrumentConfig
+    bias, sky : float
+        BIAS and SKY levels, ADU.
+    info : dict
+        Further keys (PATCH, CLONE, EXPNUM, DITHX, DITHY, PSFFILE, SEED) as values or
+        (value, comment).
+    """
+    header = wcs.to_header()
+    header["BUNIT"] = ("ADU", "digitised counts")
+    header["GAIN"] = (instrument.gain, "e-/ADU")
+    header["EXPTIME"] = (instrument.exposure_time, "s")
+    header["MAGZP"] = (instrument.zero_point, "AB mag of 1 e-/s")
+    header["ZP"] = (instrument.zero_point, "same as MAGZP")
+    header["BIAS"] = (bias, "bias level, ADU")
+    header["SKY"] = (sky, "sky + dark level above bias, ADU")
+    header["SKYRATE"] = (instrument.sky_rate, "sky background, e-/s/pixel")
+    header["DARK"] = (instrument.dark_rate, "dark current, e-/s/pixel")
+    header["RDNOISE"] = (instrument.read_noise, "read noise, e-")
+    _common(header, instrument)
+    header.update(info)
+    fits.PrimaryHDU(adu, header=header).writeto(path, overwrite=True)
+
+
+def write_weight(path, weight, wcs, instrument, info):
+    """Write a weight map (inverse background variance, ADU^-2) with `info` keys."""
+    header = wcs.to_header()
+    header["BUNIT"] = ("ADU-2", "inverse variance of the background")
+    _common(header, instrument)
+    header.update(info)
+    fits.PrimaryHDU(weight.astype("float32"), header=header).writeto(path, overwrite=True)
+
+
+def write_psf(path, psf, instrument, psf_config, patch):
+    """Write a PSFImage with the keys in the module notes."""
+    header = fits.Header()
+    centre = psf.image.shape[0] // 2
+    header["OVERSAMP"] = (psf.oversampling, "oversampling factor")
+    header["PSFCENTR"] = ("CENTRAL PIXEL", "odd-sized, centred on the central pixel")
+    header["PSFCX"] = (centre, "centre, 0-based column of the oversampled image")
+    header["PSFCY"] = (centre, "centre, 0-based row of the oversampled image")
+    header["PSFSCALE"] = (instrument.pixel_scale / psf.oversampling, "arcsec/oversampled pixel")
+    header["PSF_E1"] = (psf.e1, "adaptive-moment (a-b)/(a+b), pixel frame")
+    header["PSF_E2"] = (psf.e2, "adaptive-moment (a-b)/(a+b), pixel frame")
+    header["PIXRESP"] = (False, "pixel response included")
+    header["NORM"] = (1.0, "sum of the image")
+    header["PSFMODEL"] = (psf.model.upper(), "built-in DIFFRACTION model or user FILE")
+    if psf.model == "diffraction":
+        header["MODEL_E1"] = (psf.model_e1, "applied isophote ellipticity")
+        header["MODEL_E2"] = (psf.model_e2, "applied isophote ellipticity")
+        header["LAMMIN"] = (psf_config.wavelengths[0], "band, nm")
+        header["LAMMAX"] = (psf_config.wavelengths[1], "band, nm")
+        header["NLAM"] = (psf_config.n_wavelengths, "wavelengths averaged")
+        header["DIAMETER"] = (psf_config.diameter, "aperture, m")
+        header["OBSCUR"] = (psf_config.obscuration, "central obscuration / diameter")
+        header["NSPIDER"] = (psf_config.n_spiders, "spider vanes")
+        header["SPIDERW"] = (psf_config.spider_width, "vane width, m")
+    else:
+        header["SOURCE"] = (psf.source, "user PSF file")
+    header["PATCH"] = patch
+    _common(header, instrument)
+    fits.PrimaryHDU(psf.image, header=header).writeto(path, overwrite=True)
+
+
+def write_truth(path, table):
+    """Write the truth catalogue as a FITS binary table."""
+    table.write(path, format="fits", overwrite=True)
