@@ -67,8 +67,11 @@ double autocorrelation_time(const Eigen::Ref<const Eigen::VectorXd>& series, int
   check_chain(series.size());
   check_stride(stride);
   const Eigen::Index n = series.size();
+  // A chain that never moved is one sample; test equality, not the variance, which rounding
+  // leaves at ~1e-33 for a constant series.
+  if (series.maxCoeff() == series.minCoeff()) return static_cast<double>(n);
   const CentredSeries centred(series);
-  if (!(centred.variance > 0.0)) return static_cast<double>(n);  // never moved: one sample
+  if (!(centred.variance > 0.0)) return static_cast<double>(n);
 
   // Geyer's initial positive sequence: τ = -R_0 + 2 Σ_m Γ_m over the leading run of
   // positive pair sums Γ_m = R_{2m} + R_{2m+1}, which is 1 + 2 Σ_{k=1}^{M} R_k.

@@ -13,10 +13,12 @@ FluxSolution solve_fluxes(const FluxNormalEquations& eq) {
   const double fdd = eq.fisher[0][0], fdb = eq.fisher[0][1], fbb = eq.fisher[1][1];
   const double rd = eq.rho[0], rb = eq.rho[1];
   FluxSolution best;
-  const double det = fdd * fbb - fdb * fdb;
-  if (fdd > 0.0 && fbb > 0.0 && det > kDegenerate * fdd * fbb) {
-    const double phi_d = (fbb * rd - fdb * rb) / det;
-    const double phi_b = (fdd * rb - fdb * rd) / det;
+  // Everything relative to the diagonal, so that no product of two Fisher elements can
+  // overflow or underflow whatever the flux units: 1 - ρ² is the relative determinant.
+  const double relative_det = fdd > 0.0 && fbb > 0.0 ? 1.0 - (fdb / fdd) * (fdb / fbb) : 0.0;
+  if (relative_det > kDegenerate) {
+    const double phi_d = (rd / fdd - (fdb / fdd) * (rb / fbb)) / relative_det;
+    const double phi_b = (rb / fbb - (fdb / fbb) * (rd / fdd)) / relative_det;
     if (phi_d > 0.0 && phi_b > 0.0) {
       best.flux[0] = phi_d;
       best.flux[1] = phi_b;

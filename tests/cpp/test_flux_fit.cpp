@@ -182,8 +182,16 @@ void expect_optimal(const Problem& p, const FluxNormalEquations& eq, const FluxS
   const double gscale = static_cast<double>(std::max(1e-8L, 1e-14L * cond)) * (std::abs(eq.rho[0]) + std::abs(eq.rho[1]) +
                                 std::sqrt(eq.fisher[0][0] * std::max(e.gain, 1e-300L)) +
                                 std::sqrt(eq.fisher[1][1] * std::max(e.gain, 1e-300L)));
-  if (s.flux[0] > 0) EXPECT_LE(std::abs(gd), gscale); else EXPECT_LE(gd, gscale);
-  if (s.flux[1] > 0) EXPECT_LE(std::abs(gb), gscale); else EXPECT_LE(gb, gscale);
+  if (s.flux[0] > 0) {
+    EXPECT_LE(std::abs(gd), gscale);
+  } else {
+    EXPECT_LE(gd, gscale);
+  }
+  if (s.flux[1] > 0) {
+    EXPECT_LE(std::abs(gb), gscale);
+  } else {
+    EXPECT_LE(gb, gscale);
+  }
 }
 
 }  // namespace

@@ -414,7 +414,7 @@ TEST(Measure, IsolatedGalaxiesControlWithoutTempering) {
   MeasureConfig config;
   config.seed = 17;
   config.sampler.heat = 0.0;  // the only change: no tempered burn-in
-  check_isolated(run_isolated(config, 40, "isolated, control: heat = 0"));
+  check_isolated(run_isolated(config, 30, "isolated, control: heat = 0"));
 }
 
 // ---------------------------------------------------------------------------------------

@@ -18,6 +18,7 @@ from astropy.table import Table
 
 from .._arrays import to_array
 from ..errors import InvalidArgumentError
+from ..simulation.shear import shear_ellipticity
 from ._inputs import as_components, as_vector, as_weights, require_finite
 
 __all__ = [
@@ -470,7 +471,7 @@ def sheared_ellipticity(e, g):
         raise InvalidArgumentError("g: |g| must be below 1")
     if np.any(np.abs(ec) >= 1):
         raise InvalidArgumentError("e: |e| must be below 1")
-    sheared = (ec + gc) / (1 + np.conj(gc) * ec)
+    sheared = shear_ellipticity(ec, gc)
     return sheared if complex_input else np.stack([sheared.real, sheared.imag], axis=1)
 
 

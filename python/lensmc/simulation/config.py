@@ -182,6 +182,9 @@ class GalaxyModelConfig:
         for name in ("bulge_sersic_index", "bulge_size_ratio", "disc_truncation",
                      "bulge_truncation"):
             _require(getattr(self, name) > 0, f"galaxy_model.{name}", "must be positive")
+        # GalSim's Sersic profiles exist only for these indices.
+        _require(self.renderer != "galsim" or 0.3 <= self.bulge_sersic_index <= 6.2,
+                 "galaxy_model.bulge_sersic_index", "must be in [0.3, 6.2] for GalSim")
 
 
 @dataclass

@@ -117,12 +117,12 @@ def simulate_field(config=None, output_dir=".", seed=0, workers=None):
     """
     config = SimulationConfig() if config is None else config
     config.validate()
-    if int(seed) != seed or seed < 0:
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InvalidArgumentError(f"seed: expected a non-negative integer, got {seed!r}")
     seed = int(seed)
     if workers is None:
         workers = min(8, os.cpu_count() or 1)
-    elif int(workers) != workers or workers < 1:
+    elif not isinstance(workers, (int, np.integer)) or workers < 1:
         raise InvalidArgumentError(f"workers: expected a positive integer, got {workers!r}")
     output_dir = Path(output_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
@@ -172,7 +172,7 @@ def _simulate_patch(patch, config, seed, bank, psf, output_dir, first_id, worker
     if n_stars is None:
         n_stars = round(layout.n_galaxies * layout.star_density / layout.galaxy_density)
     sources = draw_sources(layout.n_galaxies, n_stars, config.population, inst.zero_point, rng)
-    psf_size = psf.image.shape[0]
+    psf_size = max(psf.image.shape)
     shape, x_ref, y_ref = place_objects(layout, sources.re, config.galaxy_model, psf_size,
                                         psf.oversampling, inst.pixel_scale, rng)
     dithers = dither_offsets(inst.n_exposures, inst.dither, rng)

@@ -122,8 +122,8 @@ def draw_sources(n_galaxies, n_stars, config, zero_point, rng):
 
 def _sizes(magnitude, config, rng):
     """Log-normal r_e about the size-magnitude relation, truncated to `size_range`."""
-    log_median = (np.log(config.size_at_reference)
-                  + config.size_slope * np.log(10.0) * (magnitude - config.size_reference_magnitude))
+    offset = magnitude - config.size_reference_magnitude
+    log_median = np.log(config.size_at_reference) + config.size_slope * np.log(10.0) * offset
     low, high = config.size_range
     re = np.empty(len(magnitude))
     todo = np.arange(len(magnitude))

@@ -32,7 +32,7 @@ from astropy.io import fits
 
 from .._arrays import as_image
 from ..errors import InvalidArgumentError
-from .config import ARCSEC_PER_RADIAN
+from .config import ARCSEC_PER_RADIAN, STAMP_SIZES
 
 __all__ = ["PSFImage", "diffraction_psf", "load_psf", "adaptive_ellipticity"]
 
@@ -91,8 +91,10 @@ def diffraction_psf(config, e1, e2, pixel_scale):
     x = (np.arange(PUPIL_SAMPLES) - (PUPIL_SAMPLES - 1) / 2.0) * spacing
     step = pixel_scale / config.oversampling / ARCSEC_PER_RADIAN
     theta = (np.arange(config.size) - config.size // 2) * step
+    # The centres of n equal sub-bands.
     low, high = (w * 1e-9 for w in config.wavelengths)
-    wavelengths = low + (np.arange(config.n_wavelengths) + 0.5) * (high - low) / config.n_wavelengths
+    band = (high - low) / config.n_wavelengths
+    wavelengths = low + (np.arange(config.n_wavelengths) + 0.5) * band
     image = np.zeros((config.size, config.size))
     power = np.sum(pupil**2)
     for wavelength in wavelengths:
@@ -122,12 +124,21 @@ def load_psf(path, oversampling):
     Raises
     ------
     InvalidArgumentError
-        If the image is not 2-D, odd-sized, finite and of positive sum.
+        If the image is not 2-D, odd-sized, finite and of positive sum, or larger than the
+        largest stamp, or OVERSAMP is not a positive integer.
     """
     with fits.open(path) as hdul:
         header = hdul[0].header
         image = as_image(hdul[0].data, "psf.file")
-    oversampling = int(header.get("OVERSAMP", oversampling))
+    oversampling = header.get("OVERSAMP", oversampling)
+    if (not isinstance(oversampling, (int, float)) or oversampling < 1
+            or oversampling != int(oversampling)):
+        raise InvalidArgumentError(f"psf.file: OVERSAMP must be a positive integer, got "
+                                   f"{oversampling!r}")
+    oversampling = int(oversampling)
+    if max(image.shape) > STAMP_SIZES[-1] * oversampling:
+        raise InvalidArgumentError(f"psf.file: {path} spans more than the largest stamp "
+                                   f"({STAMP_SIZES[-1]} native pixels)")
     if image.shape[0] % 2 == 0 or image.shape[1] % 2 == 0:
         raise InvalidArgumentError(f"psf.file: {path} is {image.shape[1]} x {image.shape[0]}; "
                                    "expected odd sides, centred on the central pixel")

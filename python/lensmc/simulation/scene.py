@@ -7,8 +7,8 @@ the way the measurement will model it. The stamp, scaled to the object's electro
 added to the image, clipped at the edges.
 
 Stamps are the smallest of :data:`~.config.STAMP_SIZES` that span 18 r_e and hold the PSF
-image. A render is periodic over its stamp, so the rare light beyond an edge wraps round
-instead of being lost and a stamp always holds the whole flux.
+image. Our renderer's stamps are periodic, so the rare light beyond an edge wraps round
+and a stamp always holds the whole flux; GalSim's stamps lose that light instead.
 """
 
 import math
@@ -63,7 +63,7 @@ class LensMCStampRenderer:
         (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec."""
         renderer = GalaxyRenderer(self._bank, self._convolver(n), jacobian=jacobian)
         if re == 0.0 or bulge_fraction == 0.0:
-            return renderer.render(re=re, du=du, dv=dv, components="disc")[0]
+            return renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="disc")[0]
         if bulge_fraction == 1.0:
             return renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="bulge")[1]
         disc, bulge = renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv)

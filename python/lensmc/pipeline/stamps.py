@@ -1,0 +1,113 @@
+"""Cutting an object group's stamp out of one exposure, with its mask, background and noise.
+
+The pixels used are those inside the image, finite, not flagged by the user's mask, with
+positive weight (when a weight map is used) and not in the segment of an object outside
+the group; that last mask is dilated by one pixel (paper Sect. 2.4). The local background
+is the sigma-clipped median of the usable pixels outside every segment and the noise its
+sigma-clipped standard deviation, both after masking. Exact zeros are valid data.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from astropy.stats import sigma_clipped_stats
+
+__all__ = ["StampData", "cut_stamp", "dilate"]
+
+#: Fewest background pixels for a local background and noise estimate.
+MIN_BACKGROUND_PIXELS = 16
+
+
+@dataclass
+class StampData:
+    """A stamp ready for the likelihood: e-/s data, inverse-variance weights, positions."""
+
+    data: np.ndarray
+    weight: np.ndarray
+    origin: tuple          # (x, y) of the stamp's pixel (0, 0) in the exposure
+    unmasked_fraction: float
+    background: float      # e-/s per pixel, subtracted
+    noise: float           # e-/s per pixel
+
+
+def window(array, x0, y0, n, fill):
+    """The n x n window of `array` whose pixel (0, 0) is array pixel (x0, y0), padded."""
+    out = np.full((n, n), fill, dtype=array.dtype)
+    ny, nx = array.shape
+    xs, ys = max(x0, 0), max(y0, 0)
+    xe, ye = min(x0 + n, nx), min(y0 + n, ny)
+    if xe > xs and ye > ys:
+        out[ys - y0:ye - y0, xs - x0:xe - x0] = array[ys:ye, xs:xe]
+    return out
+
+
+def dilate(mask):
+    """Binary dilation by one pixel (3x3 square)."""
+    grown = mask.copy()
+    grown[1:, :] |= mask[:-1, :]
+    grown[:-1, :] |= mask[1:, :]
+    step = grown.copy()
+    grown[:, 1:] |= step[:, :-1]
+    grown[:, :-1] |= step[:, 1:]
+    return grown
+
+
+def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
+    """Cut the stamp of side `n` centred on pixel (x, y) of `exposure`.
+
+    Parameters
+    ----------
+    exposure : ExposureInput
+    x, y : float
+        The group's centre in exposure pixels (0-based).
+    n : int
+    group_segments : set of int
+        Segment ids of the group's own objects (never masked).
+    factor : float
+        ADU → e-/s multiplier (ExposureInput.electron_rate_factor).
+    noise : {"background", "weight"}
+        Weights from the background noise (uniform over the usable pixels) or from the
+        exposure's weight map.
+
+    Returns
+    -------
+    StampData or None
+        None when the stamp has no usable pixel.
+    """
+    x0 = int(np.floor(x + 0.5)) - n // 2
+    y0 = int(np.floor(y + 0.5)) - n // 2
+    inside = window(np.ones(exposure.image.shape, dtype=bool), x0, y0, n, False)
+    image = window(exposure.image, x0, y0, n, np.nan) - exposure.bias
+    usable = inside & np.isfinite(image)
+    if exposure.mask is not None:
+        usable &= ~window(exposure.mask, x0, y0, n, True)
+    weight_map = None
+    if exposure.weight is not None:
+        weight_map = window(exposure.weight, x0, y0, n, 0.0)
+        usable &= weight_map > 0
+    in_any_segment = np.zeros((n, n), dtype=bool)
+    if exposure.segmentation is not None:
+        seg = window(exposure.segmentation, x0, y0, n, 0)
+        in_any_segment = seg != 0
+        others = in_any_segment & ~np.isin(seg, list(group_segments))
+        usable &= ~dilate(others)
+    if not usable.any():
+        return None
+    background_pixels = usable & ~dilate(in_any_segment)
+    if background_pixels.sum() < MIN_BACKGROUND_PIXELS:
+        background_pixels = usable
+    values = image[background_pixels]
+    _, median, std = sigma_clipped_stats(values, sigma=3.0, maxiters=5)
+    if not np.isfinite(std) or std <= 0:
+        std = np.std(values) if values.size > 1 else 0.0
+    data = np.where(usable, (image - median) * factor, np.nan)
+    if noise == "weight" and weight_map is not None:
+        weight = np.where(usable, weight_map / factor**2, 0.0)
+    else:
+        sigma = std * factor
+        weight = np.where(usable, 1.0 / sigma**2, 0.0) if sigma > 0 else np.zeros((n, n))
+    if not (weight > 0).any():
+        return None
+    return StampData(data=np.ascontiguousarray(data), weight=np.ascontiguousarray(weight),
+                     origin=(x0, y0), unmasked_fraction=float(usable.mean()),
+                     background=float(median * factor), noise=float(std * factor))
