@@ -15,9 +15,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-from astropy.table import Table, vstack
+from astropy.coordinates import SkyCoord
+from astropy.table import vstack
 
-from .calibration import match_catalogues, shear_bias, star_galaxy_metrics
+from .calibration import MATCH_RADIUS, shear_bias, star_galaxy_metrics
 from .pipeline import load_exposure, load_psf, measure_catalogue, write_catalogue
 from .plots import plot_chi2_histogram, plot_ellipticity_scatter, plot_mc_plane, plot_residuals
 from .simulation import SimulationConfig, simulate_field
@@ -25,19 +26,27 @@ from .simulation import SimulationConfig, simulate_field
 __all__ = ["run_demo", "main"]
 
 
-def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, progress=True):
-    """Simulate, measure and calibrate; returns (catalogue, ShearBias, seconds)."""
+def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, shear=0.05,
+             progress=True):
+    """Simulate, measure and calibrate; returns (catalogue, ShearBias, seconds).
+
+    A few hundred galaxies constrain m only to a few percent at the survey's |g| = 0.02, so
+    the demo shears by |g| = `shear` (0.05) and draws galaxies to magnitude 23.5: the bias
+    errors then say something about the method rather than only about the sample size.
+    """
     output = Path(output)
     config = SimulationConfig()
     config.n_patches = patches
     config.layout.kind = "grid"
     config.layout.n_galaxies = galaxies
     config.shear.n_clones = 2
+    config.shear.magnitude = shear
+    config.population.galaxy_magnitudes = (20.0, 23.5)
     start = time.perf_counter()
     sim = simulate_field(config, output / "simulation", seed=seed)
     simulated = time.perf_counter() - start
     print(f"simulated {len(sim.truth)} objects in {patches} patches x 2 clones x "
-          f"{config.instrument.n_exposures} exposures ({simulated:.1f} s)")
+          f"{config.instrument.n_exposures} exposures, |g| = {shear} ({simulated:.1f} s)")
 
     tables = []
     groups = {}
@@ -55,10 +64,14 @@ def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, pr
     catalogue = vstack(tables, metadata_conflicts="silent")
     write_catalogue(catalogue, output / "shear_catalogue.fits")
 
-    # Calibration: match to the truth, then ε̂ = (1 + m) g + c with clone pairs as units.
-    match = match_catalogues(catalogue["RA"], catalogue["DEC"], sim.truth["RA"], sim.truth["DEC"])
-    truth = sim.truth[match.index]
-    weight = np.where(match.matched & ~truth["IS_STAR"], catalogue["SHEAR_WEIGHT"], 0.0)
+    # Calibration. The truth catalogue was the detection catalogue, so rows join on
+    # OBJECT_ID (clones share positions, so a positional match across clones would pair a
+    # galaxy with its rotated twin); the fitted positions are checked against the truth.
+    truth = sim.truth[np.searchsorted(sim.truth["OBJECT_ID"], catalogue["OBJECT_ID"])]
+    separation = SkyCoord(catalogue["RA"], catalogue["DEC"], unit="deg").separation(
+        SkyCoord(truth["RA"], truth["DEC"], unit="deg")).arcsec
+    matched = separation < MATCH_RADIUS
+    weight = np.where(matched & ~truth["IS_STAR"], catalogue["SHEAR_WEIGHT"], 0.0)
     e = np.column_stack([catalogue["G1"], catalogue["G2"]])
     g = np.column_stack([truth["G1"], truth["G2"]])
     pairs = truth["PATCH_ID"] * 1_000_000 + truth["SOURCE_ID"]
@@ -73,6 +86,7 @@ def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, pr
     print(f"m1 = {bias.m1:+.4f} ± {bias.m1_err:.4f}   m2 = {bias.m2:+.4f} ± {bias.m2_err:.4f}")
     print(f"c1 = {bias.c1:+.5f} ± {bias.c1_err:.5f}   c2 = {bias.c2:+.5f} ± {bias.c2_err:.5f}")
     print(f"star/galaxy (RE > 0.15\"): TPR {sg.tpr:.3f}  FPR {sg.fpr:.3f}  purity {sg.purity:.3f}")
+    print(f"positions within {MATCH_RADIUS}\" of the truth: {int(matched.sum())} of {n_objects}")
     flagged = int(np.sum(catalogue["FIT_FLAGS"] != 0))
     print(f"flagged rows: {flagged} of {n_objects} (informational flags included)")
 
@@ -132,11 +146,13 @@ def main(argv=None):
     parser.add_argument("--patches", type=int, default=8)
     parser.add_argument("--galaxies", type=int, default=25, help="galaxies per patch")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--shear", type=float, default=0.05, help="|g| of each patch")
     parser.add_argument("--quick", action="store_true", help="2 patches of 10 galaxies")
     args = parser.parse_args(argv)
     if args.quick:
         args.patches, args.galaxies = 2, 10
-    _, _, seconds = run_demo(args.output, args.workers, args.patches, args.galaxies, args.seed)
+    _, _, seconds = run_demo(args.output, args.workers, args.patches, args.galaxies, args.seed,
+                             args.shear)
     print(f"total runtime {seconds:.1f} s")
     return 0
 
