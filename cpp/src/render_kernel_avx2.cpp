@@ -65,17 +65,16 @@ void run_loop(const KernelInputs& in) {
   std::size_t p = 0;
   for (std::size_t r = 0; r < in.run_count; ++r) {
     const FrequencyRun& run = in.runs[r];
-    const double my = run.my;
-    const double eyr = in.phase_y[2 * run.my], eyi = in.phase_y[2 * run.my + 1];
-    const double a = in.q0, b = in.q1 * my, c = in.q2 * my * my;
-    const __m256d va = _mm256_set1_pd(a), vb = _mm256_set1_pd(b), vc = _mm256_set1_pd(c);
-    const __m256d ey = _mm256_set_pd(eyi, eyr, eyi, eyr);
-    const double* ex = in.phase_x + 2 * run.mx0;
-    const double* w_d = in.weights_disc + 2 * p;
-    const double* w_b = in.weights_bulge + 2 * p;
-    double* od = in.out_disc + 2 * static_cast<std::size_t>(run.bin0) * Disc;
-    double* ob = in.out_bulge + 2 * static_cast<std::size_t>(run.bin0) * Bulge;
-    const double mx0 = run.mx0;
+    const RunContext context = run_context(in, run, p, Disc, Bulge);
+    const __m256d va = _mm256_set1_pd(context.a), vb = _mm256_set1_pd(context.b);
+    const __m256d vc = _mm256_set1_pd(context.c);
+    const __m256d ey = _mm256_set_pd(context.eyi, context.eyr, context.eyi, context.eyr);
+    const double* ex = context.ex;
+    const double* w_d = context.w_d;
+    const double* w_b = context.w_b;
+    double* od = context.od;
+    double* ob = context.ob;
+    const double mx0 = context.mx0;
     int j = 0;
     for (; j + 4 <= run.length; j += 4) {
       const __m256d mx = _mm256_add_pd(_mm256_set1_pd(mx0), _mm256_add_pd(_mm256_set1_pd(j), lane));
@@ -109,22 +108,7 @@ void run_loop(const KernelInputs& in) {
       }
     }
     // The remaining frequencies of the run, exactly as the scalar loop does them.
-    for (; j < run.length; ++j) {
-      const double mx = mx0 + j;
-      const double kappa = std::sqrt((a * mx + b) * mx + c);
-      const double hr = ex[2 * j] * eyr - ex[2 * j + 1] * eyi;
-      const double hi = ex[2 * j] * eyi + ex[2 * j + 1] * eyr;
-      double vd1, vb1;
-      interpolate_render_table(in.table, in.intervals, in.inverse_step, kappa, vd1, vb1);
-      if constexpr (Disc) {
-        od[2 * j] += vd1 * (w_d[2 * j] * hr - w_d[2 * j + 1] * hi);
-        od[2 * j + 1] += vd1 * (w_d[2 * j] * hi + w_d[2 * j + 1] * hr);
-      }
-      if constexpr (Bulge) {
-        ob[2 * j] += vb1 * (w_b[2 * j] * hr - w_b[2 * j + 1] * hi);
-        ob[2 * j + 1] += vb1 * (w_b[2 * j] * hi + w_b[2 * j + 1] * hr);
-      }
-    }
+    for (; j < run.length; ++j) accumulate_frequency<Disc, Bulge>(in, context, j);
     p += static_cast<std::size_t>(run.length);
   }
 }

@@ -15,8 +15,10 @@ struct OptimiserConfig {
   int powell_evaluations = 100;
   /// Evaluations allowed to the simplex stage (NLopt LN_NELDERMEAD); 0 skips it.
   int simplex_evaluations = 400;
-  /// The simplex stops when one step changes ln L by less than this (absolute).
-  double tolerance = 1e-4;
+  /// The simplex stops when one step changes ln L by less than this (absolute): 1/50 of
+  /// the 0.5 by which ln L drops at 1σ, so the optimum is well inside the posterior's core
+  /// (it only seeds the MCMC) at a tenth fewer likelihood calls than 1e-4.
+  double tolerance = 1e-2;
   /// Restart the simplex from its best point, with a fresh simplex, up to this many times
   /// while a run still improves ln L by more than 10 × tolerance: simplices collapse in
   /// many dimensions (joint fits have 7 per object) and stop short of the maximum.
