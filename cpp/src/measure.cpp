@@ -425,7 +425,7 @@ std::vector<ObjectMeasurement> measure_group(const Likelihood& likelihood,
       r.e_covariance = covariance.block(o, o, 2, 2);
       r.e_var = 0.5 * (r.e_covariance(0, 0) + r.e_covariance(1, 1));
     } else {
-      r.flags |= config.map_only ? 0u : kFlagSamplerFailed;
+      r.flags |= config.map_only ? kFlagNoCovariance : kFlagSamplerFailed;
     }
     shear_weights(r, config);
     r.snr = snr[k];

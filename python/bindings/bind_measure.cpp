@@ -106,6 +106,7 @@ void bind_measure(py::module_& m) {
   flags["AT_PRIOR_BOUND"] = static_cast<std::uint32_t>(kFlagAtPriorBound);
   flags["BULGE_MODE_SWAPPED"] = static_cast<std::uint32_t>(kFlagBulgeModeSwapped);
   flags["NON_FINITE"] = static_cast<std::uint32_t>(kFlagNonFinite);
+  flags["NO_COVARIANCE"] = static_cast<std::uint32_t>(kFlagNoCovariance);
   m.attr("MEASUREMENT_FLAGS") = flags;
   m.attr("FLAGS_VERSION") = kFlagsVersion;
 

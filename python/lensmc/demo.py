@@ -76,7 +76,8 @@ def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, sh
     g = np.column_stack([truth["G1"], truth["G2"]])
     pairs = truth["PATCH_ID"] * 1_000_000 + truth["SOURCE_ID"]
     bias = shear_bias(e, g, weight, groups=pairs)
-    sg = star_galaxy_metrics(catalogue["RE"], truth["IS_STAR"])
+    sized = np.isfinite(catalogue["RE"])  # unmeasurable rows are flagged, with NaN RE
+    sg = star_galaxy_metrics(catalogue["RE"][sized], truth["IS_STAR"][sized])
 
     galaxies_used = int(np.sum(weight > 0))
     n_objects = len(catalogue)

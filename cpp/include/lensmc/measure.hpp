@@ -25,6 +25,7 @@ enum MeasurementFlag : std::uint32_t {
   kFlagAtPriorBound = 1u << 6,     ///< the estimate sits on a prior bound
   kFlagBulgeModeSwapped = 1u << 7, ///< information: the degenerate bulge-only fit was replaced
   kFlagNonFinite = 1u << 8,        ///< a non-finite estimate was replaced by NaN
+  kFlagNoCovariance = 1u << 9,     ///< no ellipticity covariance (MAP mode: Laplace failed)
 };
 /// Version of the flag definitions above.
 inline constexpr int kFlagsVersion = 1;
