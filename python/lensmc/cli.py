@@ -19,6 +19,7 @@ import sys
 import time
 
 from . import __version__
+from .cli_measure import add_measure_parser
 from .errors import InvalidArgumentError
 
 __all__ = ["main", "build_parser"]
@@ -42,6 +43,7 @@ def build_parser():
     parser.add_argument("--version", action="version", version=f"lensmc {__version__}")
     subparsers = parser.add_subparsers(dest="command", required=True, metavar="command")
     add_simulate_parser(subparsers)
+    add_measure_parser(subparsers)
     return parser
 
 

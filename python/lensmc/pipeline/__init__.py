@@ -1,18 +1,41 @@
 """Measuring catalogues on survey exposures (paper Sect. 2.4).
 
-Inputs (:mod:`.inputs`), local WCS (:mod:`.local_wcs`), stamps with masks, background and
-noise (:mod:`.stamps`), friend-of-friend groups (:mod:`.grouping`), the parallel, resumable
-run (:mod:`.run`) and the output catalogue (:mod:`.catalogue`).
+Inputs (:mod:`.inputs`: exposures, PSFs, catalogues, WCS adapters), detection with SEP
+(:mod:`.detection`), local WCS (:mod:`.local_wcs`), stamps with masks, background and noise
+(:mod:`.stamps`), friend-of-friend groups (:mod:`.grouping`), the parallel, resumable run
+(:mod:`.run`) and the output catalogue (:mod:`.catalogue`).
+
+Examples
+--------
+>>> from lensmc.pipeline import load_exposure, load_psf, detect_and_segment, measure_catalogue
+>>> exposures = [load_exposure(f) for f in ("e1.fits", "e2.fits")]      # doctest: +SKIP
+>>> psfs = [load_psf(f) for f in ("p1.fits", "p2.fits")]                # doctest: +SKIP
+>>> detections, exposures = detect_and_segment(exposures)               # doctest: +SKIP
+>>> table = measure_catalogue(exposures, psfs, detections, workers=2)  # doctest: +SKIP
 """
 
-from .catalogue import ALL_FLAGS, COLUMNS, PIPELINE_FLAGS, write_catalogue
+from .catalogue import (
+    ALL_FLAGS,
+    CHAIN_COLUMNS,
+    COLUMNS,
+    PIPELINE_FLAGS,
+    build_chain_table,
+    read_catalogue_file,
+    write_catalogue,
+)
+from .detection import DetectionConfig, DetectionResult, detect, detect_and_segment, \
+    remap_segmentation, with_segmentation
 from .grouping import friends_of_friends
-from .inputs import ExposureInput, PSFInput, load_exposure, load_psf
+from .inputs import ExposureInput, GalSimWCS, PSFInput, galsim_wcs, load_exposure, load_psf, \
+    read_catalogue
 from .local_wcs import local_jacobian, tangent_plane
 from .run import PipelineConfig, measure_catalogue
 
 __all__ = [
-    "ALL_FLAGS", "COLUMNS", "PIPELINE_FLAGS", "ExposureInput", "PSFInput", "PipelineConfig",
-    "friends_of_friends", "load_exposure", "load_psf", "local_jacobian", "measure_catalogue",
-    "tangent_plane", "write_catalogue",
+    "ALL_FLAGS", "CHAIN_COLUMNS", "COLUMNS", "DetectionConfig", "DetectionResult",
+    "ExposureInput", "GalSimWCS", "PIPELINE_FLAGS", "PSFInput", "PipelineConfig",
+    "build_chain_table", "detect", "detect_and_segment", "friends_of_friends", "galsim_wcs",
+    "load_exposure", "load_psf", "local_jacobian", "measure_catalogue", "read_catalogue",
+    "read_catalogue_file", "remap_segmentation", "tangent_plane", "with_segmentation",
+    "write_catalogue",
 ]

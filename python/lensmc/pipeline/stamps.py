@@ -1,18 +1,24 @@
 """Cutting an object group's stamp out of one exposure, with its mask, background and noise.
 
-The pixels used are those inside the image, finite, not flagged by the user's mask, with
-positive weight (when a weight map is used) and not in the segment of an object outside
-the group; that last mask is dilated by one pixel (paper Sect. 2.4). The local background
-is the sigma-clipped median of the usable pixels outside every segment and the noise its
-sigma-clipped standard deviation, both after masking. Exact zeros are valid data.
+The pixels used are those inside the image, finite, with positive finite weight (when the
+exposure has a weight map), and outside the binary mask that combines the user's mask with
+the segments of objects outside the group, dilated by one pixel (paper Sect. 2.4). The
+local background is the sigma-clipped median of the usable pixels outside every segment
+(dilated) and the noise their sigma-clipped standard deviation, both after masking. Exact
+zeros are valid data.
+
+Digitised images hold integers, whose plain median is an integer (or half-integer): up to
+half an ADU from the true level, which on a faint galaxy's footprint of hundreds of pixels
+is a flux error of several per cent. For integer-valued data the median is therefore the
+grouped-data median, interpolated within the integer bin that holds it.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
-from astropy.stats import sigma_clipped_stats
+from astropy.stats import sigma_clip
 
-__all__ = ["StampData", "cut_stamp", "dilate"]
+__all__ = ["StampData", "cut_stamp", "dilate", "background_level"]
 
 #: Fewest background pixels for a local background and noise estimate.
 MIN_BACKGROUND_PIXELS = 16
@@ -52,6 +58,19 @@ def dilate(mask):
     return grown
 
 
+def background_level(values):
+    """Median of `values`, interpolated within its bin for integer-valued (digitised) data."""
+    values = np.asarray(values, dtype=np.float64)
+    median = float(np.median(values))
+    if values.size and np.all(values == np.round(values)):
+        centre = np.round(median)
+        below = np.count_nonzero(values < centre)
+        at = np.count_nonzero(values == centre)
+        if at:
+            median = float(centre - 0.5 + (0.5 * values.size - below) / at)
+    return median
+
+
 def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
     """Cut the stamp of side `n` centred on pixel (x, y) of `exposure`.
 
@@ -76,30 +95,42 @@ def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
     """
     x0 = int(np.floor(x + 0.5)) - n // 2
     y0 = int(np.floor(y + 0.5)) - n // 2
-    inside = window(np.ones(exposure.image.shape, dtype=bool), x0, y0, n, False)
-    image = window(exposure.image, x0, y0, n, np.nan) - exposure.bias
+    ny, nx = exposure.image.shape
+    inside = np.zeros((n, n), dtype=bool)
+    inside[max(-y0, 0):max(min(ny - y0, n), 0), max(-x0, 0):max(min(nx - x0, n), 0)] = True
+    raw = window(exposure.image, x0, y0, n, np.nan)
+    image = raw - exposure.bias
     usable = inside & np.isfinite(image)
-    if exposure.mask is not None:
-        usable &= ~window(exposure.mask, x0, y0, n, True)
     weight_map = None
     if exposure.weight is not None:
         weight_map = window(exposure.weight, x0, y0, n, 0.0)
         usable &= weight_map > 0
+    # One binary mask: the user's bad pixels and the other groups' segments, dilated.
+    masked = np.zeros((n, n), dtype=bool)
+    if exposure.mask is not None:
+        masked |= window(exposure.mask, x0, y0, n, False)
     in_any_segment = np.zeros((n, n), dtype=bool)
     if exposure.segmentation is not None:
         seg = window(exposure.segmentation, x0, y0, n, 0)
         in_any_segment = seg != 0
-        others = in_any_segment & ~np.isin(seg, list(group_segments))
-        usable &= ~dilate(others)
+        masked |= in_any_segment & ~np.isin(seg, sorted(group_segments))
+    if masked.any():
+        usable &= ~dilate(masked)
     if not usable.any():
         return None
     background_pixels = usable & ~dilate(in_any_segment)
     if background_pixels.sum() < MIN_BACKGROUND_PIXELS:
         background_pixels = usable
-    values = image[background_pixels]
-    _, median, std = sigma_clipped_stats(values, sigma=3.0, maxiters=5)
+    # Clipped in the stored units, where digitised data are integers.
+    values = np.asarray(sigma_clip(raw[background_pixels], sigma=3.0, maxiters=5,
+                                   masked=False), dtype=np.float64)
+    if values.size == 0:
+        values = raw[background_pixels]
+    median = background_level(values) - exposure.bias
+    std = float(np.std(values)) if values.size > 1 else 0.0
     if not np.isfinite(std) or std <= 0:
-        std = np.std(values) if values.size > 1 else 0.0
+        everything = raw[background_pixels]
+        std = float(np.std(everything)) if everything.size > 1 else 0.0
     data = np.where(usable, (image - median) * factor, np.nan)
     if noise == "weight" and weight_map is not None:
         weight = np.where(usable, weight_map / factor**2, 0.0)

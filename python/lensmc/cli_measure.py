@@ -1,0 +1,247 @@
+"""``lensmc measure``: measure a shear catalogue on survey exposures.
+
+Examples
+--------
+::
+
+    lensmc measure --image E1.fits --image E2.fits --psf P1.fits --psf P2.fits \\
+        --output shear.fits --workers 2 --seed 1
+    lensmc measure --image E1.fits --psf P.fits --catalog det.fits --fast --output shear.h5
+    lensmc measure --image E1.fits --psf P.fits --output shear.fits --chains \\
+        --checkpoint shear.ckpt        # run again with the same arguments to resume
+
+Without ``--catalog`` the objects are detected with SEP (on the coadd of the exposures by
+default) and the detection catalogue can be kept with ``--detections``. With a catalogue
+and no ``--segmentation`` maps, SEP still builds a segmentation map to mask neighbours
+(``--no-segmentation`` turns that off). Per-exposure options (``--weight``, ``--rms``,
+``--mask``, ``--good-mask``, ``--segmentation``) are given once per ``--image``, in the same
+order; ``--psf`` once for all or once per image; header overrides (``--zero-point``,
+``--gain``, ``--exptime``, ``--bias``, ``--oversampling``) take one value for all or one per
+image. The command exits with status 2 for unusable arguments; objects that cannot be
+measured get a flag in FIT_FLAGS and a row.
+"""
+
+import sys
+import time
+from pathlib import Path
+
+from .errors import InvalidArgumentError
+
+__all__ = ["add_measure_parser", "run_measure"]
+
+_SAMPLERS = ("tempered_metropolis", "affine_ensemble", "parallel_tempering")
+
+
+def add_measure_parser(subparsers):
+    """Register ``lensmc measure``."""
+    p = subparsers.add_parser(
+        "measure", help="measure a shear catalogue on survey exposures",
+        description="Measure galaxy shapes on one or more exposures: detect (or read a "
+                    "catalogue), group neighbours, fit PSF-convolved bulge+disc models "
+                    "jointly over the exposures, and write a FITS (or HDF5) catalogue.")
+    inputs = p.add_argument_group("inputs")
+    inputs.add_argument("--image", action="append", required=True, metavar="FITS",
+                        help="exposure (repeat for several); header: GAIN, EXPTIME, "
+                             "ZP/MAGZP/MAGZERO, BIAS, and the WCS")
+    inputs.add_argument("--psf", action="append", required=True, metavar="FITS",
+                        help="oversampled PSF image (header OVERSAMP, optional PSFCX/PSFCY); "
+                             "once for all exposures or once per --image")
+    inputs.add_argument("--weight", action="append", metavar="FITS",
+                        help="inverse-variance map (ADU^-2) per --image")
+    inputs.add_argument("--rms", action="append", metavar="FITS",
+                        help="noise rms map (ADU) per --image, instead of --weight")
+    inputs.add_argument("--mask", action="append", metavar="FITS",
+                        help="bad-pixel map (non-zero = bad) per --image")
+    inputs.add_argument("--good-mask", action="append", metavar="FITS",
+                        help="good-pixel map (non-zero = good) per --image")
+    inputs.add_argument("--segmentation", action="append", metavar="FITS",
+                        help="segmentation map (integer, 0 = background) per --image")
+    inputs.add_argument("--catalog", "--catalogue", dest="catalog", metavar="FITS",
+                        help="detection catalogue: OBJECT_ID and RA/DEC (deg) or X/Y "
+                             "(0-based pixels of the first image); default: detect with SEP")
+    header = p.add_argument_group("header overrides (one value, or one per --image)")
+    header.add_argument("--zero-point", type=float, nargs="+", metavar="ZP")
+    header.add_argument("--gain", type=float, nargs="+", metavar="G", help="e-/ADU")
+    header.add_argument("--exptime", type=float, nargs="+", metavar="S", help="seconds")
+    header.add_argument("--bias", type=float, nargs="+", metavar="ADU")
+    header.add_argument("--oversampling", type=int, nargs="+", metavar="N",
+                        help="PSF oversampling, one per --psf or one for all")
+    detect = p.add_argument_group("detection (without --catalog)")
+    detect.add_argument("--detect-threshold", type=float, metavar="SIGMA",
+                        help="SEP threshold in background rms (default 1.5)")
+    detect.add_argument("--detect-min-area", type=int, metavar="PIXELS",
+                        help="SEP minimum area (default 5)")
+    detect.add_argument("--deblend-cont", type=float, metavar="C",
+                        help="SEP deblending contrast (default 0.005)")
+    detect.add_argument("--detect-on", choices=("coadd", "first"),
+                        help="detect on the coadd of the exposures (default) or the first")
+    detect.add_argument("--detections", metavar="FITS", help="also write the detections here")
+    detect.add_argument("--no-segmentation", action="store_true",
+                        help="with --catalog and no --segmentation: do not build a SEP "
+                             "segmentation map (neighbours are then not masked)")
+    fit = p.add_argument_group("measurement")
+    fit.add_argument("--fast", action="store_true", help="MAP only: no MCMC")
+    fit.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    fit.add_argument("--burn-in", type=int, metavar="N", help="MCMC burn-in steps (500)")
+    fit.add_argument("--samples", type=int, metavar="N", help="MCMC kept samples (200)")
+    fit.add_argument("--sampler", choices=_SAMPLERS, help="MCMC algorithm")
+    fit.add_argument("--r-friend", type=float, metavar="ARCSEC",
+                     help="friend-of-friend linking length (default 1)")
+    fit.add_argument("--max-group-size", type=int, metavar="N",
+                     help="larger groups are measured object by object, flagged (default 5)")
+    fit.add_argument("--noise", choices=("background", "weight"),
+                     help="pixel weights from the local background (default) or the maps")
+    fit.add_argument("--star-size-cut", type=float, metavar="ARCSEC",
+                     help="zero shear weight unless RE exceeds this (default 0.15)")
+    out = p.add_argument_group("output and running")
+    out.add_argument("--output", required=True, metavar="FILE",
+                     help="catalogue: FITS binary table, or HDF5 for .h5/.hdf5")
+    out.add_argument("--format", choices=("fits", "hdf5"), help="override the extension")
+    out.add_argument("--chains", action="store_true",
+                     help="keep the MCMC chains in a second table (FITS HDU CHAINS)")
+    out.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    out.add_argument("--checkpoint", metavar="FILE",
+                     help="record finished groups here and resume from it")
+    out.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_measure)
+
+
+def _per_image(values, n, option, per="--image"):
+    """One value per image (or PSF) from None, one value or n values."""
+    if values is None:
+        return [None] * n
+    if len(values) == 1:
+        return list(values) * n
+    if len(values) != n:
+        raise InvalidArgumentError(f"{option}: give one value or one per {per} ({n}), got "
+                                   f"{len(values)}")
+    return list(values)
+
+
+def _files_per_image(values, n, option):
+    if values is None:
+        return [None] * n
+    if len(values) != n:
+        raise InvalidArgumentError(f"{option}: give one per --image ({n}), got {len(values)}")
+    for path in values:
+        if not Path(path).is_file():
+            raise InvalidArgumentError(f"{option}: {path} does not exist")
+    return list(values)
+
+
+def _check_output(path, option):
+    parent = Path(path).resolve().parent
+    if not parent.is_dir():
+        raise InvalidArgumentError(f"{option}: directory {parent} does not exist")
+    if Path(path).is_dir():
+        raise InvalidArgumentError(f"{option}: {path} is a directory")
+
+
+def run_measure(args):
+    """Run ``lensmc measure`` from parsed arguments; returns the exit status."""
+    from .measure import MeasureConfig
+    from .pipeline import (DetectionConfig, PipelineConfig, detect_and_segment, load_exposure,
+                           load_psf, measure_catalogue, write_catalogue)
+    from .pipeline.catalogue import _format
+    from .pipeline.detection import detect as sep_detect
+    from .pipeline.detection import with_segmentation
+
+    n = len(args.image)
+    for path in args.image + args.psf:
+        if not Path(path).is_file():
+            raise InvalidArgumentError(f"{path}: no such file")
+    if len(args.psf) not in (1, n):
+        raise InvalidArgumentError(f"--psf: give one for all exposures or one per --image "
+                                   f"({n}), got {len(args.psf)}")
+    if args.catalog and not Path(args.catalog).is_file():
+        raise InvalidArgumentError(f"--catalog: {args.catalog} does not exist")
+    if args.workers < 1:
+        raise InvalidArgumentError("--workers: must be at least 1")
+    if args.seed < 0:
+        raise InvalidArgumentError("--seed: must be non-negative")
+    format = _format(args.output, args.format)
+    if format == "hdf5":
+        try:
+            import h5py  # noqa: F401
+        except ImportError:
+            raise InvalidArgumentError("--output: HDF5 needs the h5py package "
+                                       "(pip install h5py)") from None
+    _check_output(args.output, "--output")
+    if args.detections:
+        _check_output(args.detections, "--detections")
+    weights = _files_per_image(args.weight, n, "--weight")
+    rms = _files_per_image(args.rms, n, "--rms")
+    masks = _files_per_image(args.mask, n, "--mask")
+    good = _files_per_image(args.good_mask, n, "--good-mask")
+    segmentations = _files_per_image(args.segmentation, n, "--segmentation")
+    zero_points = _per_image(args.zero_point, n, "--zero-point")
+    gains = _per_image(args.gain, n, "--gain")
+    times = _per_image(args.exptime, n, "--exptime")
+    biases = _per_image(args.bias, n, "--bias")
+    oversampling = _per_image(args.oversampling, len(args.psf), "--oversampling", "--psf")
+    if args.noise == "weight" and args.weight is None and args.rms is None:
+        raise InvalidArgumentError("--noise weight: needs --weight or --rms maps")
+
+    measure_config = MeasureConfig()
+    measure_config.seed = args.seed
+    measure_config.map_only = args.fast
+    if args.burn_in is not None:
+        measure_config.sampler.burn_in = args.burn_in
+    if args.samples is not None:
+        measure_config.sampler.samples = args.samples
+    if args.sampler is not None:
+        from . import _core
+        measure_config.sampler.kind = _core.SamplerKind.__members__[args.sampler]
+    if args.star_size_cut is not None:
+        measure_config.star_size_cut = args.star_size_cut
+    try:
+        measure_config.validate()
+    except InvalidArgumentError as error:
+        raise InvalidArgumentError(f"measurement settings: {error}") from None
+    config = PipelineConfig()
+    for option, name in (("r_friend", "r_friend"), ("max_group_size", "max_group_size"),
+                         ("noise", "noise")):
+        if getattr(args, option) is not None:
+            setattr(config, name, getattr(args, option))
+    config.validate()
+    detection = DetectionConfig()
+    for option, name in (("detect_threshold", "threshold"), ("detect_min_area", "min_area"),
+                         ("deblend_cont", "deblend_cont"), ("detect_on", "image")):
+        if getattr(args, option) is not None:
+            setattr(detection, name, getattr(args, option))
+    detection.validate()
+    if args.chains and args.fast:
+        raise InvalidArgumentError("--chains: there are no chains with --fast (MAP only)")
+
+    start = time.perf_counter()
+    exposures = [load_exposure(args.image[k], weight=weights[k], rms=rms[k], mask=masks[k],
+                               good_mask=good[k], segmentation=segmentations[k],
+                               gain=gains[k], exposure_time=times[k], zero_point=zero_points[k],
+                               bias=biases[k]) for k in range(n)]
+    psfs = [load_psf(path, oversampling=oversampling[k]) for k, path in enumerate(args.psf)]
+    have_segmentation = all(e.segmentation is not None for e in exposures)
+    if args.catalog:
+        catalogue = args.catalog
+        if not have_segmentation and not args.no_segmentation:
+            found = sep_detect(exposures, detection)
+            exposures = with_segmentation(exposures, found.segmentation)
+    else:
+        if have_segmentation:
+            # The user's segmentation maps are kept; SEP only finds the objects.
+            catalogue = sep_detect(exposures, detection).catalogue
+        else:
+            catalogue, exposures = detect_and_segment(exposures, detection)
+        print(f"lensmc measure: detected {len(catalogue)} objects", file=sys.stderr)
+        if args.detections:
+            catalogue.write(args.detections, format="fits", overwrite=True)
+    result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
+                               config=config, workers=args.workers,
+                               checkpoint=args.checkpoint, progress=not args.no_progress,
+                               return_chains=args.chains)
+    table, chains = result if args.chains else (result, None)
+    write_catalogue(table, args.output, chains=chains, format=format)
+    flagged = int((table["FIT_FLAGS"] != 0).sum()) if len(table) else 0
+    print(f"lensmc measure: {len(table)} objects ({flagged} flagged) on {n} exposure(s) in "
+          f"{time.perf_counter() - start:.1f} s", file=sys.stderr)
+    print(args.output)
+    return 0
