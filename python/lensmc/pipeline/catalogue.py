@@ -7,6 +7,8 @@ the pipeline's (:data:`PIPELINE_FLAGS`, bits 16 and up); the FLAGS header card l
 name and bit as JSON, FLAGSVER the engine's version of the definitions and PFLAGVER the
 pipeline's. A row with FIT_FLAGS = 0 has finite G1, G2, E_VAR, RE, FLUX, SNR and weights;
 with ``map_only`` the MCMC diagnostics (ACCEPTANCE, TAU_*, ESS_*) are NaN by construction.
+FITS has no unit for electrons: the flux columns' unit (electron / s) is in the FLUXUNIT
+header card there; HDF5 keeps the units on the columns.
 """
 
 import json
