@@ -9,7 +9,11 @@
 #include <string>
 #include <vector>
 
+#include "test_support.hpp"
+
 namespace {
+
+using lensmc::testing::expect_invalid_argument_naming;
 
 using lensmc::autocorrelation_function;
 using lensmc::autocorrelation_time;
@@ -25,16 +29,6 @@ Eigen::VectorXd ar1(int n, double rho, lensmc::Rng& rng) {
 }
 
 double ar1_tau(double rho) { return (1.0 + rho) / (1.0 - rho); }
-
-template <class F>
-void expect_invalid_argument_naming(F&& f, const std::string& name) {
-  try {
-    f();
-    ADD_FAILURE() << "no exception; expected one naming " << name;
-  } catch (const lensmc::InvalidArgument& e) {
-    EXPECT_NE(std::string(e.what()).find(name), std::string::npos) << e.what();
-  }
-}
 
 TEST(ChainStatistics, MeanAndCovarianceMatchHandComputation) {
   Eigen::MatrixXd chain(4, 2);

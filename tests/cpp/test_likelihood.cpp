@@ -24,6 +24,8 @@
 #include <string>
 #include <vector>
 
+#include "test_support.hpp"
+
 using lensmc::Components;
 using lensmc::ConvolverConfig;
 using lensmc::ExposureStamp;
@@ -40,6 +42,8 @@ using lensmc::Rng;
 using lensmc::TemplateBank;
 
 namespace {
+
+using lensmc::testing::expect_invalid_argument_naming;
 
 using Image = std::vector<double>;
 constexpr int kStamp = 32;
@@ -216,19 +220,6 @@ GalaxyParams random_params(Rng& rng) {
   const double e = uniform(rng, 0, 0.8), t = uniform(rng, 0, 3.14159);
   return {e * std::cos(2 * t), e * std::sin(2 * t), uniform(rng, 0.05, 0.8),
           uniform(rng, -0.2, 0.2), uniform(rng, -0.2, 0.2)};
-}
-
-template <class F>
-void expect_invalid_argument_naming(F&& f, const std::string& name) {
-  try {
-    f();
-    ADD_FAILURE() << "no exception; expected one naming " << name;
-  } catch (const lensmc::InvalidArgument& e) {
-    EXPECT_NE(std::string(e.what()).find(name), std::string::npos)
-        << "message \"" << e.what() << "\" does not name " << name;
-  } catch (const std::exception& e) {
-    ADD_FAILURE() << "not an InvalidArgument: " << e.what();
-  }
 }
 
 /// A valid single-object, `exposures`-exposure set-up for the validation tests.

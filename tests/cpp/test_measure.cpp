@@ -33,6 +33,8 @@
 #include <string>
 #include <vector>
 
+#include "test_support.hpp"
+
 using lensmc::ConvolverConfig;
 using lensmc::ExposureStamp;
 using lensmc::GalaxyParams;
@@ -48,6 +50,8 @@ using lensmc::Rng;
 using lensmc::TemplateBank;
 
 namespace {
+
+using lensmc::testing::expect_invalid_argument_naming;
 
 using Image = std::vector<double>;
 constexpr int kStamp = 64;
@@ -218,19 +222,6 @@ void expect_identical(const ObjectMeasurement& a, const ObjectMeasurement& b) {
 void expect_finite_estimate(const ObjectMeasurement& m) {
   for (double v : {m.e1, m.e2, m.re, m.du, m.dv, m.flux, m.e_var, m.weight, m.snr, m.chi2})
     EXPECT_TRUE(std::isfinite(v)) << "flags " << m.flags;
-}
-
-template <class F>
-void expect_invalid_argument_naming(F&& f, const std::string& name) {
-  try {
-    f();
-    ADD_FAILURE() << "no exception; expected one naming " << name;
-  } catch (const lensmc::InvalidArgument& e) {
-    EXPECT_NE(std::string(e.what()).find(name), std::string::npos)
-        << "message \"" << e.what() << "\" does not name " << name;
-  } catch (const std::exception& e) {
-    ADD_FAILURE() << "not an InvalidArgument: " << e.what();
-  }
 }
 
 }  // namespace

@@ -24,6 +24,8 @@
 
 #include <Eigen/Cholesky>
 
+#include "test_support.hpp"
+
 // --- allocation counter -------------------------------------------------------------------
 // glibc lets a program interpose malloc; everything (operator new, Eigen) goes through it.
 // (Not under AddressSanitizer, which owns malloc itself.)
@@ -31,6 +33,8 @@
 #define LENSMC_COUNT_MALLOC 1
 extern "C" void* __libc_malloc(std::size_t size);
 namespace {
+
+using lensmc::testing::expect_invalid_argument_naming;
 std::atomic<long> g_malloc_calls{0};
 }
 extern "C" void* malloc(std::size_t size) {
@@ -166,16 +170,6 @@ void expect_recovers(const ChainResult& r, const Eigen::VectorXd& mean,
       const double se = std::sqrt((cov(i, i) * cov(j, j) + cov(i, j) * cov(i, j)) / ess_ij);
       EXPECT_NEAR(r.covariance(i, j), cov(i, j), 5.0 * se) << label << ": covariance " << i << j;
     }
-  }
-}
-
-template <class F>
-void expect_invalid_argument_naming(F&& f, const std::string& name) {
-  try {
-    f();
-    ADD_FAILURE() << "no exception; expected one naming " << name;
-  } catch (const lensmc::InvalidArgument& e) {
-    EXPECT_NE(std::string(e.what()).find(name), std::string::npos) << e.what();
   }
 }
 
