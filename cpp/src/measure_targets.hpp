@@ -4,25 +4,29 @@
 #include <vector>
 
 #include "lensmc/likelihood.hpp"
+#include "lensmc/parameters.hpp"
 #include "lensmc/tempered_sampler.hpp"
 
 namespace lensmc::detail {
 
-/// Parameters per object in a joint fit: e1, e2, re, du, dv, flux_disc, flux_bulge.
-inline constexpr int kJointParams = 7;
-/// Parameters of a flux-marginalised single-object fit: e1, e2, re, du, dv.
-inline constexpr int kShapeParams = 5;
+/// The shape parameters of the object whose parameters start at x (see parameters.hpp).
+inline GalaxyParams shape_at(const double* x) {
+  return {x[param::e1], x[param::e2], x[param::re], x[param::du], x[param::dv]};
+}
 
-inline GalaxyParams shape_at(const double* x) { return {x[0], x[1], x[2], x[3], x[4]}; }
+/// Whether the shape parameters of the object at x lie inside the prior's bounds.
+inline bool shape_in_prior(const Prior& prior, const double* x) {
+  return prior.contains(x[param::e1], x[param::e2], x[param::re], x[param::du], x[param::dv]);
+}
 
-/// One object, fluxes marginalised: x = (e1, e2, re, du, dv).
+/// One object, fluxes marginalised: x = the param::marginal_stride shape parameters.
 class MarginalTarget : public LogTarget {
  public:
   MarginalTarget(const Likelihood& likelihood, LikelihoodWorkspace& workspace)
       : likelihood_(likelihood), workspace_(workspace) {}
-  int dimension() const override { return kShapeParams; }
+  int dimension() const override { return param::marginal_stride; }
   bool in_support(const double* x) const override {
-    return likelihood_.prior().contains(x[0], x[1], x[2], x[3], x[4]);
+    return shape_in_prior(likelihood_.prior(), x);
   }
   double log_likelihood(const double* x) override {
     ++calls;
@@ -35,7 +39,7 @@ class MarginalTarget : public LogTarget {
   LikelihoodWorkspace& workspace_;
 };
 
-/// N objects with free fluxes: x = 7 parameters per object (see kJointParams).
+/// N objects with free fluxes: x = param::joint_stride parameters per object.
 class JointTarget : public LogTarget {
  public:
   JointTarget(const Likelihood& likelihood, LikelihoodWorkspace& workspace)
@@ -43,13 +47,13 @@ class JointTarget : public LogTarget {
         workspace_(workspace),
         params_(likelihood.objects()),
         fluxes_(2 * likelihood.objects()) {}
-  int dimension() const override { return kJointParams * likelihood_.objects(); }
+  int dimension() const override { return param::joint_stride * likelihood_.objects(); }
   bool in_support(const double* x) const override {
     const Prior& prior = likelihood_.prior();
     for (int k = 0; k < likelihood_.objects(); ++k) {
-      const double* o = x + kJointParams * k;
-      if (!prior.contains(o[0], o[1], o[2], o[3], o[4]) || o[5] < prior.flux_min ||
-          o[6] < prior.flux_min)
+      const double* o = x + param::joint_stride * k;
+      if (!shape_in_prior(prior, o) || o[param::flux_disc] < prior.flux_min ||
+          o[param::flux_bulge] < prior.flux_min)
         return false;
     }
     return true;
@@ -57,10 +61,10 @@ class JointTarget : public LogTarget {
   double log_likelihood(const double* x) override {
     ++calls;
     for (int k = 0; k < likelihood_.objects(); ++k) {
-      const double* o = x + kJointParams * k;
+      const double* o = x + param::joint_stride * k;
       params_[k] = shape_at(o);
-      fluxes_[2 * k] = o[5];
-      fluxes_[2 * k + 1] = o[6];
+      fluxes_[2 * k] = o[param::flux_disc];
+      fluxes_[2 * k + 1] = o[param::flux_bulge];
     }
     return likelihood_.joint(params_.data(), fluxes_.data(), workspace_);
   }

@@ -9,6 +9,7 @@
 #include "lensmc/likelihood.hpp"
 #include "lensmc/measure.hpp"
 #include "lensmc/optimiser.hpp"
+#include "lensmc/parameters.hpp"
 #include "lensmc/prior.hpp"
 #include "lensmc/psf_convolver.hpp"
 #include "lensmc/rng.hpp"

@@ -1,0 +1,44 @@
+#pragma once
+// Internal: numerics of measure_group at and around an optimum of a LogTarget: the box of the
+// parameters, the penalised objective, maximisation over a subset of the parameters, and the
+// local curvature (Laplace covariance, per-parameter widths).
+
+#include <Eigen/Core>
+
+#include <vector>
+
+#include "lensmc/optimiser.hpp"
+#include "lensmc/tempered_sampler.hpp"
+
+namespace lensmc::detail {
+
+/// Box bounds and initial optimiser steps of every parameter of a fit.
+struct ParameterBox {
+  Eigen::VectorXd lower, upper, step;
+};
+
+/// Objective of the optimiser: ln L with the ellipticity disc |e| < e_max enforced by
+/// projecting onto it and subtracting a penalty that grows with the excess (NLopt only
+/// handles box bounds). `stride` is the number of parameters per object; `scratch` is reused.
+double penalised(LogTarget& target, const double* x, int size, int stride, double e_max,
+                 Eigen::VectorXd& scratch);
+
+/// Maximise `target` (penalised as above) over the parameters flagged in `free`, the others
+/// held at their values in `x`. The result's x is the full parameter vector.
+OptimiserResult optimise(LogTarget& target, const Eigen::VectorXd& x,
+                         const std::vector<bool>& free, const ParameterBox& box, int stride,
+                         double e_max, const OptimiserConfig& config, unsigned long seed);
+
+/// Laplace approximation of the posterior covariance at a maximum: -H⁻¹ with H the Hessian
+/// of ln L by central differences (steps shrunk to stay inside the support). Empty on failure.
+Eigen::MatrixXd laplace_covariance(LogTarget& target, const Eigen::VectorXd& x,
+                                   const Eigen::VectorXd& step);
+
+/// Posterior widths along each parameter at a maximum, 1/sqrt(-∂²lnL/∂x_i²) by central
+/// differences (2n calls; `centre` is ln L at x). Falls back to `fallback` where the
+/// curvature is not negative, and is capped at `cap`.
+Eigen::VectorXd curvature_scales(LogTarget& target, const Eigen::VectorXd& x, double centre,
+                                 const Eigen::VectorXd& step, double fallback,
+                                 const Eigen::VectorXd& cap);
+
+}  // namespace lensmc::detail
