@@ -12,6 +12,7 @@
 // Exit status: 0 on a clean measurement, 1 if the measurement is flagged as failed or far
 // from the simulated truth, 2 if the library rejected an argument.
 #include <lensmc/errors.hpp>           // lensmc::Error, lensmc::InvalidArgument
+#include <lensmc/flags.hpp>            // kFlagTable: every flag's name, bit and meaning
 #include <lensmc/galaxy_renderer.hpp>  // GalaxyRenderer, GalaxyParams, Jacobian
 #include <lensmc/likelihood.hpp>       // ExposureStamp, Likelihood
 #include <lensmc/measure.hpp>          // MeasureConfig, measure_group, ObjectMeasurement
@@ -51,23 +52,11 @@ std::vector<double> moffat_psf(int size) {
   return psf;
 }
 
-/// Names of the set MeasurementFlag bits.
+/// Names of the set flag bits, from the library's flag table (engine and pipeline flags).
 std::string describe(std::uint32_t flags) {
-  static const struct {
-    std::uint32_t bit;
-    const char* name;
-  } names[] = {{lensmc::kFlagNoData, "no_data"},
-               {lensmc::kFlagOptimiserFailed, "optimiser_failed"},
-               {lensmc::kFlagSamplerFailed, "sampler_failed"},
-               {lensmc::kFlagLowAcceptance, "low_acceptance"},
-               {lensmc::kFlagBadFit, "bad_fit"},
-               {lensmc::kFlagNoBackground, "no_background"},
-               {lensmc::kFlagAtPriorBound, "at_prior_bound"},
-               {lensmc::kFlagBulgeModeSwapped, "bulge_mode_swapped"},
-               {lensmc::kFlagNonFinite, "non_finite"}};
   std::string text;
-  for (const auto& n : names)
-    if (flags & n.bit) text += std::string(text.empty() ? "" : ",") + n.name;
+  for (const lensmc::FlagSpec& flag : lensmc::kFlagTable)
+    if (flags & flag.bit) text += std::string(text.empty() ? "" : ",") + flag.name;
   return text.empty() ? "none" : text;
 }
 

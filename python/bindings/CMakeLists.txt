@@ -9,6 +9,7 @@ pybind11_add_module(_core MODULE
   bind_psf_convolver.cpp
   bind_galaxy_renderer.cpp
   bind_likelihood.cpp
-  bind_measure.cpp)
+  bind_measure.cpp
+  bind_record.cpp)
 target_link_libraries(_core PRIVATE lensmc::lensmc)
 install(TARGETS _core LIBRARY DESTINATION lensmc)

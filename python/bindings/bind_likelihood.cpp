@@ -91,7 +91,26 @@ void bind_likelihood(py::module_& m) {
             LikelihoodWorkspace ws(l);
             return l.joint(params.data(), fluxes.data(), ws);
           },
-          py::arg("params"), py::arg("fluxes"));
+          py::arg("params"), py::arg("fluxes"))
+      .def(
+          "model",
+          [](const Likelihood& l, const std::vector<GalaxyParams>& params,
+             const std::vector<double>& fluxes, int exposure) {
+            if (static_cast<int>(params.size()) != l.objects())
+              throw InvalidArgument("params: need one entry per object");
+            if (static_cast<int>(fluxes.size()) != 2 * l.objects())
+              throw InvalidArgument("fluxes: need (disc, bulge) per object");
+            if (exposure < 0 || exposure >= l.exposures())
+              throw InvalidArgument("exposure: must be in [0, " +
+                                    std::to_string(l.exposures()) + ")");
+            const py::ssize_t n = l.exposure(exposure).convolver->stamp_size();
+            py::array_t<double> image({n, n});
+            LikelihoodWorkspace ws(l);
+            l.model(params.data(), fluxes.data(), exposure, ws, image.mutable_data());
+            return image;
+          },
+          py::arg("params"), py::arg("fluxes"), py::arg("exposure"),
+          "The model of all objects in one exposure's stamp (N x N), as the fit sees it.");
 }
 
 }  // namespace lensmc::python

@@ -11,4 +11,5 @@ PYBIND11_MODULE(_core, m) {
   lensmc::python::bind_galaxy_renderer(m);
   lensmc::python::bind_likelihood(m);
   lensmc::python::bind_measure(m);
+  lensmc::python::bind_record(m);
 }

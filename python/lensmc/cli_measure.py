@@ -139,10 +139,10 @@ def _check_output(path, option):
 
 def run_measure(args):
     """Run ``lensmc measure`` from parsed arguments; returns the exit status."""
-    from .measure import MeasureConfig
+    from .measure import MeasureConfig, SamplerKind
     from .pipeline import (DetectionConfig, PipelineConfig, detect_and_segment, load_exposure,
                            load_psf, measure_catalogue, write_catalogue)
-    from .pipeline.catalogue import _format
+    from .pipeline.catalogue import catalogue_format
     from .pipeline.detection import detect as sep_detect
     from .pipeline.detection import with_segmentation
 
@@ -159,7 +159,7 @@ def run_measure(args):
         raise InvalidArgumentError("--workers: must be at least 1")
     if args.seed < 0:
         raise InvalidArgumentError("--seed: must be non-negative")
-    format = _format(args.output, args.format)
+    format = catalogue_format(args.output, args.format)
     if format == "hdf5":
         try:
             import h5py  # noqa: F401
@@ -190,8 +190,7 @@ def run_measure(args):
     if args.samples is not None:
         measure_config.sampler.samples = args.samples
     if args.sampler is not None:
-        from . import _core
-        measure_config.sampler.kind = _core.SamplerKind.__members__[args.sampler]
+        measure_config.sampler.kind = SamplerKind.__members__[args.sampler]
     if args.star_size_cut is not None:
         measure_config.star_size_cut = args.star_size_cut
     try:

@@ -108,7 +108,8 @@ def _residual_panels(sim, catalogue, path, count=3):
     """Data, model and residual, in the first exposure, of the `count` highest-SNR galaxies."""
     from .pipeline.local_wcs import local_jacobian
     from .pipeline.stamps import cut_stamp
-    from .rendering import GalaxyRenderer, PSFConvolver, TemplateBank
+    from .measure import Exposure, model_images
+    from .rendering import PSFConvolver, TemplateBank
 
     first = sim.exposures[0]
     first_set = (sim.truth["PATCH_ID"] == first.patch) & (sim.truth["CLONE_ID"] == first.clone)
@@ -129,12 +130,13 @@ def _residual_panels(sim, catalogue, path, count=3):
         x, y = (float(v) for v in exposure.wcs.world_to_pixel_values(row["RA"], row["DEC"]))
         stamp = cut_stamp(exposure, x, y, n, set(), factor)
         jacobian, _ = local_jacobian(exposure.wcs, x, y, row["RA"], row["DEC"])
-        # The galaxy sits at (x, y); the renderer's nominal centre is the stamp's pixel n//2.
-        offset = jacobian @ (np.array([x, y]) - np.array(stamp.origin) - n // 2)
-        disc, bulge = GalaxyRenderer(bank, conv, jacobian, offset=offset).render(
-            row["G1"], row["G2"], row["RE"])
+        # The galaxy at its fitted position (x, y), modelled by the likelihood the fit used.
+        position = (x - stamp.origin[0], y - stamp.origin[1])
+        (model,) = model_images([Exposure(stamp.data, stamp.weight, conv, jacobian, [position])],
+                                [[row["G1"], row["G2"], row["RE"], 0.0, 0.0]],
+                                [[row["FLUX_DISC"], row["FLUX_BULGE"]]], bank)
         data.append(stamp.data)
-        models.append(row["FLUX_DISC"] * disc + row["FLUX_BULGE"] * bulge)
+        models.append(model)
         weights.append(stamp.weight)
         titles.append(f"id {row['OBJECT_ID']}, SNR {row['SNR']:.0f}")
     plot_residuals(np.array(data), np.array(models), np.array(weights), path, titles=titles)

@@ -7,6 +7,8 @@ convolver, its local WCS Jacobian and the objects' pixel positions in the stamp.
 MAP) and returns one dict of estimates and diagnostics per object.
 """
 
+import copy
+
 import numpy as np
 
 from . import _core
@@ -14,15 +16,38 @@ from ._arrays import as_image, as_jacobian
 from .errors import InvalidArgumentError
 from .rendering import PSFConvolver, TemplateBank
 
-__all__ = ["Exposure", "MeasureConfig", "MEASUREMENT_FLAGS", "FLAGS_VERSION", "measure_group"]
+__all__ = ["Exposure", "MeasureConfig", "SamplerKind", "MEASUREMENT_FLAGS", "FLAGS_VERSION",
+           "PIPELINE_FLAGS_VERSION", "FLAG_TABLE", "MEASUREMENT_RECORD", "empty_measurement",
+           "measure_group", "model_images"]
 
 #: The configuration of a measurement (prior, optimiser, sampler, weights, seed), with the
 #: paper's defaults; nested fields as ``config.sampler.burn_in``.
 MeasureConfig = _core.MeasureConfig
-#: Bit values of the measurement flags, by name.
-MEASUREMENT_FLAGS = dict(_core.MEASUREMENT_FLAGS)
-#: Version of the flag definitions.
-FLAGS_VERSION = _core.FLAGS_VERSION
+#: The MCMC samplers (``config.sampler.kind``).
+SamplerKind = _core.SamplerKind
+#: The library's field table of a measured object, one dict per field (key, column, dtype,
+#: unit, description, owner, kind); :mod:`lensmc.record` presents it.
+MEASUREMENT_RECORD = tuple(dict(field) for field in _core.MEASUREMENT_RECORD)
+#: The library's flag table, engine and pipeline flags, one dict per flag (name, bit, owner,
+#: description).
+FLAG_TABLE = tuple(dict(flag) for flag in _core.FLAG_TABLE)
+#: Bit values of the measurement (engine) flags, by name.
+MEASUREMENT_FLAGS = {flag["name"]: flag["bit"] for flag in FLAG_TABLE if flag["owner"] == "engine"}
+#: Version of the engine's flag definitions.
+FLAGS_VERSION: int = _core.FLAGS_VERSION
+#: Version of the pipeline's flag definitions.
+PIPELINE_FLAGS_VERSION: int = _core.PIPELINE_FLAGS_VERSION
+
+
+def empty_measurement() -> dict:
+    """The result dict of an object nothing was measured for (NaN estimates, zero weights).
+
+    Returns
+    -------
+    dict
+        A fresh copy, with the keys of a :func:`measure_group` result.
+    """
+    return copy.deepcopy(_core.EMPTY_MEASUREMENT)
 
 
 class Exposure:
@@ -81,19 +106,62 @@ def measure_group(exposures, ids, bank, config=None):
     Returns
     -------
     list of dict
-        Per object: e1, e2 (posterior means), e_covariance, e_var, weight, weight_kids, re,
-        du, dv, fluxes, bulge_fraction, snr, chi2, dof, background chi2 and F-test p-value,
-        acceptance, autocorrelation times, effective sample sizes, the MAP estimate,
-        likelihood-call counts, flags (see MEASUREMENT_FLAGS) and the chain if kept.
+        One dict per object, with a key for every engine field of the measurement record
+        (:data:`lensmc.record.FIELDS`: estimates, covariance, weights, fit statistics, MCMC
+        diagnostics, the MAP estimate, call counts, flags (see MEASUREMENT_FLAGS) and the
+        chain if kept).
     """
-    if not isinstance(bank, TemplateBank):
-        raise InvalidArgumentError("bank: expected a lensmc.TemplateBank")
-    exposures = list(exposures)
-    if not exposures or not all(isinstance(e, Exposure) for e in exposures):
-        raise InvalidArgumentError("exposures: expected a non-empty sequence of lensmc.Exposure")
+    exposures = _checked(exposures, bank)
     ids = [int(i) for i in ids]
     if any(i < 0 for i in ids):
         raise InvalidArgumentError("ids: must be non-negative integers")
     config = MeasureConfig() if config is None else config
     likelihood = _core.Likelihood(bank._core, [e._core for e in exposures], config.prior)
     return _core.measure_group(likelihood, ids, config)
+
+
+def model_images(exposures, params, fluxes, bank, prior=None) -> list:
+    """The model of a group in each of its stamps, exactly as the likelihood fits it.
+
+    Parameters
+    ----------
+    exposures : sequence of Exposure
+        The group's stamps (their data and weights are not used, only the geometry).
+    params : array_like, shape (n_objects, 5)
+        Per object (e1, e2, re, du, dv): ellipticity, disc scale length (arcsec) and offset
+        (arcsec) from the object's nominal position, as in a :func:`measure_group` result.
+    fluxes : array_like, shape (n_objects, 2)
+        Per object (flux_disc, flux_bulge), in the flux units of the data.
+    bank : TemplateBank
+    prior : lensmc Prior, optional
+        Only its bounds are checked by the likelihood; defaults to ``MeasureConfig().prior``.
+
+    Returns
+    -------
+    list of numpy.ndarray
+        One (N, N) model stamp per exposure.
+    """
+    exposures = _checked(exposures, bank)
+    prior = MeasureConfig().prior if prior is None else prior
+    likelihood = _core.Likelihood(bank._core, [e._core for e in exposures], prior)
+    params = np.atleast_2d(np.asarray(params, dtype=np.float64))
+    fluxes = np.atleast_2d(np.asarray(fluxes, dtype=np.float64))
+    if params.shape != (likelihood.objects, 5):
+        raise InvalidArgumentError(f"params: expected shape ({likelihood.objects}, 5) "
+                                   f"(e1, e2, re, du, dv per object), got {params.shape}")
+    if fluxes.shape != (likelihood.objects, 2):
+        raise InvalidArgumentError(f"fluxes: expected shape ({likelihood.objects}, 2) "
+                                   f"(disc, bulge per object), got {fluxes.shape}")
+    galaxies = [_core.GalaxyParams(*(float(v) for v in p)) for p in params]
+    flat = [float(v) for v in fluxes.ravel()]
+    return [likelihood.model(galaxies, flat, e) for e in range(likelihood.exposures)]
+
+
+def _checked(exposures, bank):
+    """`exposures` as a list, after checking it and `bank`."""
+    if not isinstance(bank, TemplateBank):
+        raise InvalidArgumentError("bank: expected a lensmc.TemplateBank")
+    exposures = list(exposures)
+    if not exposures or not all(isinstance(e, Exposure) for e in exposures):
+        raise InvalidArgumentError("exposures: expected a non-empty sequence of lensmc.Exposure")
+    return exposures

@@ -4,10 +4,12 @@
 
 #include "lensmc/chain_statistics.hpp"
 #include "lensmc/errors.hpp"
+#include "lensmc/flags.hpp"
 #include "lensmc/flux_fit.hpp"
 #include "lensmc/galaxy_renderer.hpp"
 #include "lensmc/likelihood.hpp"
 #include "lensmc/measure.hpp"
+#include "lensmc/measurement_record.hpp"
 #include "lensmc/optimiser.hpp"
 #include "lensmc/prior.hpp"
 #include "lensmc/psf_convolver.hpp"

@@ -1,34 +1,22 @@
 #pragma once
 /// @file measure.hpp
 /// Measure one object group: pre-optimisation, MCMC sampling and the per-object estimates and
-/// diagnostics. This is the entry point a processing element calls per group.
+/// diagnostics. This is the entry point a processing element calls per group. The result
+/// (ObjectMeasurement) and its field table are in measurement_record.hpp, the flags in
+/// flags.hpp.
 
 #include <Eigen/Core>
 
 #include <cstdint>
 #include <vector>
 
+#include "lensmc/flags.hpp"
 #include "lensmc/likelihood.hpp"
+#include "lensmc/measurement_record.hpp"
 #include "lensmc/optimiser.hpp"
 #include "lensmc/tempered_sampler.hpp"
 
 namespace lensmc {
-
-/// Bit flags of a measurement (FIT_FLAGS). Their meanings are versioned by kFlagsVersion.
-enum MeasurementFlag : std::uint32_t {
-  kFlagNoData = 1u << 0,           ///< no pixel with positive weight: nothing measured
-  kFlagOptimiserFailed = 1u << 1,  ///< pre-optimisation found no finite likelihood
-  kFlagSamplerFailed = 1u << 2,    ///< the MCMC reported a failure (see sampler status)
-  kFlagLowAcceptance = 1u << 3,    ///< kept-phase acceptance below min_acceptance
-  kFlagBadFit = 1u << 4,           ///< F-test: residual χ² inconsistent with the background
-  kFlagNoBackground = 1u << 5,     ///< too few background pixels for the F-test
-  kFlagAtPriorBound = 1u << 6,     ///< the estimate sits on a prior bound
-  kFlagBulgeModeSwapped = 1u << 7, ///< information: the degenerate bulge-only fit was replaced
-  kFlagNonFinite = 1u << 8,        ///< a non-finite estimate was replaced by NaN
-  kFlagNoCovariance = 1u << 9,     ///< no ellipticity covariance (MAP mode: Laplace failed)
-};
-/// Version of the flag definitions above.
-inline constexpr int kFlagsVersion = 1;
 
 /// Everything that controls a measurement; defaults from the paper.
 struct MeasureConfig {
@@ -60,33 +48,6 @@ struct MeasureConfig {
 
   /// Throw InvalidArgument naming the first field out of range.
   void validate() const;
-};
-
-/// Per-object result of measure_group. Sizes and offsets in arcsec, fluxes in data units.
-struct ObjectMeasurement {
-  std::uint64_t id = 0;
-  double e1 = NAN, e2 = NAN;            ///< posterior mean (MAP in map_only mode)
-  double re = NAN, du = NAN, dv = NAN;  ///< posterior means
-  double flux_disc = NAN, flux_bulge = NAN, flux = NAN, bulge_fraction = NAN;
-  Eigen::Matrix2d e_covariance = Eigen::Matrix2d::Constant(NAN);  ///< of (e1, e2)
-  double e_var = NAN;                   ///< C_ε = (C11 + C22) / 2
-  double weight = 0.0;                  ///< 1/(C_ε + σ_ε²) × H(r_e - star_size_cut)
-  double weight_kids = 0.0;             ///< lensfit-style weight variant
-  double snr = NAN;                     ///< sqrt(φᵀ F φ) of the fitted model
-  double chi2 = NAN;                    ///< χ² of the group model at the estimate
-  long dof = 0;                         ///< unmasked pixels - free parameters
-  double chi2_background = NAN;         ///< Σ w d² on background pixels
-  long dof_background = 0;
-  double ftest_pvalue = NAN;            ///< P(F > (χ²/ν)/(χ²_bkg/ν_bkg))
-  double acceptance = NAN;              ///< kept-phase acceptance rate
-  Eigen::VectorXd autocorrelation_time; ///< per sampled parameter of this object
-  Eigen::VectorXd effective_samples;
-  /// MAP estimate: e1, e2, re, du, dv, flux_disc, flux_bulge.
-  double map[7] = {NAN, NAN, NAN, NAN, NAN, NAN, NAN};
-  long likelihood_calls = 0;            ///< for the whole group (optimiser + sampler)
-  long optimiser_calls = 0;
-  std::uint32_t flags = 0;
-  Eigen::MatrixXd chain;                ///< kept samples of this object's parameters
 };
 
 /// Measure every object of the group described by `likelihood`. `ids` gives one id per

@@ -2,8 +2,9 @@
 flag definitions and the configuration in the header; FITS binary table or HDF5, with the
 MCMC chains optionally in a second table (FITS extension ``CHAINS``, HDF5 path ``chains``).
 
-Flags (FIT_FLAGS) combine the engine's (:data:`lensmc.MEASUREMENT_FLAGS`, bits 0-15) with
-the pipeline's (:data:`PIPELINE_FLAGS`, bits 16 and up); the FLAGS header card lists every
+The columns and flags come from the library's record table (:mod:`lensmc.record`). Flags
+(FIT_FLAGS) combine the engine's (:data:`lensmc.MEASUREMENT_FLAGS`, bits 0-15) with the
+pipeline's (:data:`PIPELINE_FLAGS`, bits 16 and up); the FLAGS header card lists every
 name and bit as JSON, FLAGSVER the engine's version of the definitions and PFLAGVER the
 pipeline's. A row with FIT_FLAGS = 0 has finite G1, G2, E_VAR, RE, FLUX, SNR and weights;
 with ``map_only`` the MCMC diagnostics (ACCEPTANCE, TAU_*, ESS_*) are NaN by construction.
@@ -16,69 +17,19 @@ import json
 import numpy as np
 from astropy.table import Table
 
-from .. import __version__
+from .. import __version__, record
 from ..errors import InvalidArgumentError
-from ..measure import FLAGS_VERSION, MEASUREMENT_FLAGS
+from ..record import ALL_FLAGS, FLAGS_VERSION, PIPELINE_FLAGS, PIPELINE_FLAGS_VERSION, empty_row
 
 __all__ = ["PIPELINE_FLAGS", "PIPELINE_FLAGS_VERSION", "ALL_FLAGS", "COLUMNS", "CHAIN_COLUMNS",
            "empty_row", "build_table", "build_chain_table", "write_catalogue",
-           "read_catalogue_file"]
+           "read_catalogue_file", "catalogue_format"]
 
-#: Flags set by the pipeline around the C++ engine (bits 16 and up).
-PIPELINE_FLAGS = {
-    "OFF_IMAGE": 1 << 16,        # no exposure covers the position (or it is not finite)
-    "GROUP_TOO_LARGE": 1 << 17,  # the group exceeded max_group_size: measured alone, masked
-    "MEASUREMENT_ERROR": 1 << 18,  # the engine raised; see the log
-    "PARTIAL_COVERAGE": 1 << 19,   # some exposures had no usable stamp
-    "NO_FLUX": 1 << 20,            # fitted flux <= 0: MAGNITUDE is NaN
-}
-#: Version of the pipeline flag definitions.
-PIPELINE_FLAGS_VERSION = 2
-ALL_FLAGS = {**MEASUREMENT_FLAGS, **PIPELINE_FLAGS}
+# PIPELINE_FLAGS (bits 16 and up), ALL_FLAGS, their versions and empty_row come from the
+# library's record and flag tables (lensmc.record); nothing here lists them again.
 
-#: (name, dtype, unit, description) of every output column.
-COLUMNS = [
-    ("OBJECT_ID", "i8", "", "input object id"),
-    ("GROUP_ID", "i8", "", "friend-of-friend group"),
-    ("GROUP_SIZE", "i4", "", "objects in the group"),
-    ("RA", "f8", "deg", "fitted right ascension"),
-    ("DEC", "f8", "deg", "fitted declination"),
-    ("G1", "f8", "", "posterior-mean ellipticity e1 (tangent plane, (-RA, Dec))"),
-    ("G2", "f8", "", "posterior-mean ellipticity e2"),
-    ("E1_VAR", "f8", "", "variance of e1"),
-    ("E2_VAR", "f8", "", "variance of e2"),
-    ("E1E2_COVAR", "f8", "", "covariance of e1 and e2"),
-    ("E_VAR", "f8", "", "C_e = (C11 + C22) / 2"),
-    ("SHEAR_WEIGHT", "f8", "", "1 / (C_e + sigma_e^2), 0 for stars (RE <= cut)"),
-    ("SHEAR_WEIGHT_KIDS", "f8", "", "lensfit-style weight variant"),
-    ("RE", "f8", "arcsec", "disc scale length (semi-major)"),
-    ("DELTA_RA", "f8", "arcsec", "fitted offset along -RA (u)"),
-    ("DELTA_DEC", "f8", "arcsec", "fitted offset along Dec (v)"),
-    ("FLUX", "f8", "", "total flux, e-/s"),
-    ("FLUX_DISC", "f8", "", "disc flux, e-/s"),
-    ("FLUX_BULGE", "f8", "", "bulge flux, e-/s"),
-    ("MAGNITUDE", "f8", "mag", "-2.5 log10 FLUX + ZP"),
-    ("BULGE_FRAC", "f8", "", "bulge flux fraction"),
-    ("SNR", "f8", "", "signal-to-noise ratio of the fitted model"),
-    ("CHI2", "f8", "", "chi^2 / dof of the group model"),
-    ("DOF", "i8", "", "degrees of freedom"),
-    ("CHI2_BKG", "f8", "", "background chi^2 / dof"),
-    ("DOF_BKG", "i8", "", "background degrees of freedom"),
-    ("GAL_PVALUE", "f8", "", "F-test p-value of chi^2 against the background"),
-    ("ACCEPTANCE", "f8", "", "MCMC acceptance rate"),
-    ("TAU_E1", "f8", "", "autocorrelation time of the e1 chain"),
-    ("TAU_E2", "f8", "", "autocorrelation time of the e2 chain"),
-    ("ESS_E1", "f8", "", "effective sample size of e1"),
-    ("ESS_E2", "f8", "", "effective sample size of e2"),
-    ("G1_MAP", "f8", "", "maximum-posterior e1"),
-    ("G2_MAP", "f8", "", "maximum-posterior e2"),
-    ("RE_MAP", "f8", "arcsec", "maximum-posterior RE"),
-    ("LIKELIHOOD_CALLS", "i8", "", "likelihood evaluations for the group"),
-    ("NEXP", "i4", "", "exposures with a usable stamp"),
-    ("STAMP_SIZE", "i4", "pixel", "side of the stamps"),
-    ("UNMASKED_FRACTION", "f8", "", "mean usable fraction of the stamps"),
-    ("FIT_FLAGS", "i8", "", "bit flags, see the FLAGS header card"),
-]
+#: (name, dtype, unit, description) of every output column, from the record table.
+COLUMNS = [(c.name, c.dtype, c.unit, c.description) for c in record.COLUMNS]
 
 
 #: Columns of the chains table: one row per kept sample of each object. The fluxes are
@@ -94,16 +45,6 @@ CHAIN_COLUMNS = [
     ("FLUX_DISC", "f8", "electron / s", "disc flux (groups only)"),
     ("FLUX_BULGE", "f8", "electron / s", "bulge flux (groups only)"),
 ]
-
-
-def empty_row(object_id, group_id, group_size):
-    """A row with NaN/0 values, for objects that could not be measured."""
-    row = {}
-    for name, dtype, _, _ in COLUMNS:
-        row[name] = np.nan if dtype == "f8" else 0
-    row.update(OBJECT_ID=int(object_id), GROUP_ID=int(group_id), GROUP_SIZE=int(group_size),
-               SHEAR_WEIGHT=0.0, SHEAR_WEIGHT_KIDS=0.0)
-    return row
 
 
 def build_table(rows, config_summary=None):
@@ -159,7 +100,20 @@ def build_chain_table(chains, object_ids):
     return table
 
 
-def _format(path, format):
+def catalogue_format(path, format=None) -> str:
+    """The catalogue format of `path`: `format` if given (checked), else from the extension.
+
+    Parameters
+    ----------
+    path : str
+    format : {"fits", "hdf5"}, optional
+        Default: HDF5 for ``.h5``, ``.hdf5`` and ``.he5``, FITS otherwise.
+
+    Returns
+    -------
+    str
+        "fits" or "hdf5".
+    """
     if format is None:
         format = "hdf5" if path.lower().endswith((".h5", ".hdf5", ".he5")) else "fits"
     if format not in ("fits", "hdf5"):
@@ -181,7 +135,7 @@ def write_catalogue(table, path, chains=None, format=None):
         HDF5 needs h5py.
     """
     path = str(path)
-    format = _format(path, format)
+    format = catalogue_format(path, format)
     if format == "hdf5":
         try:
             import h5py  # noqa: F401  (astropy's HDF5 writer needs it)
@@ -222,7 +176,7 @@ def _fits_table(table, name):
 def read_catalogue_file(path, chains=False):
     """Read a catalogue written by :func:`write_catalogue` (and its chains if asked)."""
     path = str(path)
-    if _format(path, None) == "hdf5":
+    if catalogue_format(path) == "hdf5":
         table = Table.read(path, path="measurements")
         return (table, Table.read(path, path="chains")) if chains else table
     table = Table.read(path, hdu="MEASUREMENTS")

@@ -30,10 +30,10 @@ import numpy as np
 import sep
 from tqdm import tqdm
 
-from .. import _core
 from ..errors import InvalidArgumentError
-from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
+from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, SamplerKind, measure_group
 from ..rendering import PSFConvolver, TemplateBank
+from ..record import row_from_measurement
 from .catalogue import PIPELINE_FLAGS, build_chain_table, build_table, empty_row
 from .grouping import friends_of_friends
 from .inputs import ExposureInput, PSFInput, read_catalogue
@@ -117,7 +117,7 @@ def measure_config_to_dict(config):
         value = getattr(config, name)
         if name in _CONFIG_PARTS:
             value = {k: getattr(value, k) for k in _public_fields(value)}
-            value = {k: (v.name if isinstance(v, _core.SamplerKind) else v)
+            value = {k: (v.name if isinstance(v, SamplerKind) else v)
                      for k, v in value.items()}
         out[name] = value
     return out
@@ -131,7 +131,7 @@ def measure_config_from_dict(values):
             part = getattr(config, name)
             for key, item in value.items():
                 if key == "kind" and isinstance(item, str):
-                    item = _core.SamplerKind.__members__[item]
+                    item = SamplerKind.__members__[item]
                 setattr(part, key, item)
             setattr(config, name, part)
         else:
@@ -322,11 +322,11 @@ def _measure_one_group(task):
         results = measure_group(stamps, [_engine_id(i) for i in ids], _STATE["bank"],
                                 measure_config)
         for r, m, i in zip(rows, results, members):
-            _fill_row(r, m, cat, i, _STATE["zero_point"])
-            r["NEXP"] = len(stamps)
-            r["STAMP_SIZE"] = n
-            r["UNMASKED_FRACTION"] = float(np.mean(unmasked))
-            r["FIT_FLAGS"] |= int(m["flags"]) | flags_extra
+            r.update(row_from_measurement(
+                m, object_id=r["OBJECT_ID"], group_id=group_id, group_size=group_size,
+                ra=cat["ra"][i], dec=cat["dec"][i], zero_point=_STATE["zero_point"],
+                nexp=len(stamps), stamp_size=n, unmasked_fraction=float(np.mean(unmasked)),
+                flags=flags_extra))
             if len(stamps) < len(exposures):
                 r["FIT_FLAGS"] |= PIPELINE_FLAGS["PARTIAL_COVERAGE"]
             if r["FIT_FLAGS"] == 0 and not all(np.isfinite(r[k]) for k in _KEY_COLUMNS):
@@ -341,34 +341,6 @@ def _measure_one_group(task):
             r["FIT_FLAGS"] = PIPELINE_FLAGS["MEASUREMENT_ERROR"] | flags_extra
         chains = {}
     return task_id, rows, chains
-
-
-def _fill_row(row, m, catalogue, i, zero_point):
-    dec0 = catalogue["dec"][i]
-    row["RA"] = (catalogue["ra"][i] - m["du"] / 3600.0 / np.cos(np.radians(dec0))) % 360.0
-    row["DEC"] = dec0 + m["dv"] / 3600.0
-    cov = np.asarray(m["e_covariance"])
-    flux = m["flux"]
-    positive = bool(np.isfinite(flux) and flux > 0)
-    row.update(
-        G1=m["e1"], G2=m["e2"], E1_VAR=cov[0, 0], E2_VAR=cov[1, 1], E1E2_COVAR=cov[0, 1],
-        E_VAR=m["e_var"], SHEAR_WEIGHT=m["weight"], SHEAR_WEIGHT_KIDS=m["weight_kids"],
-        RE=m["re"], DELTA_RA=m["du"], DELTA_DEC=m["dv"], FLUX=flux, FLUX_DISC=m["flux_disc"],
-        FLUX_BULGE=m["flux_bulge"],
-        MAGNITUDE=-2.5 * np.log10(flux) + zero_point if positive else np.nan,
-        BULGE_FRAC=m["bulge_fraction"], SNR=m["snr"],
-        CHI2=m["chi2"] / m["dof"] if m["dof"] > 0 else np.nan, DOF=m["dof"],
-        CHI2_BKG=(m["chi2_background"] / m["dof_background"]
-                  if m["dof_background"] > 0 else np.nan),
-        DOF_BKG=m["dof_background"], GAL_PVALUE=m["ftest_pvalue"], ACCEPTANCE=m["acceptance"],
-        G1_MAP=m["map"][0], G2_MAP=m["map"][1], RE_MAP=m["map"][2],
-        LIKELIHOOD_CALLS=m["likelihood_calls"],
-    )
-    if not positive:
-        row["FIT_FLAGS"] |= PIPELINE_FLAGS["NO_FLUX"]
-    tau, ess = np.asarray(m["autocorrelation_time"]), np.asarray(m["effective_samples"])
-    if tau.size >= 2:
-        row.update(TAU_E1=tau[0], TAU_E2=tau[1], ESS_E1=ess[0], ESS_E2=ess[1])
 
 
 def _tasks(cat, config):
