@@ -9,6 +9,8 @@ Examples
     lensmc measure --image E1.fits --psf P.fits --catalog det.fits --fast --output shear.h5
     lensmc measure --image E1.fits --psf P.fits --output shear.fits --chains \\
         --checkpoint shear.ckpt        # run again with the same arguments to resume
+    lensmc measure --image E1.fits --psf P.fits --output shear.fits \\
+        --scheduler tcp://scheduler-host:8786   # on a running Dask cluster
 
 Without ``--catalog`` the objects are detected with SEP (on the coadd of the exposures by
 default) and the detection catalogue can be kept with ``--detections``. With a catalogue
@@ -99,7 +101,11 @@ def add_measure_parser(subparsers):
     out.add_argument("--format", choices=("fits", "hdf5"), help="override the extension")
     out.add_argument("--chains", action="store_true",
                      help="keep the MCMC chains in a second table (FITS HDU CHAINS)")
-    out.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    out.add_argument("--workers", type=int, default=1,
+                     help="local processes (default 1; results do not depend on it)")
+    out.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                     help="run the groups on this running dask.distributed scheduler "
+                          "(started with `dask scheduler` and `dask worker`, or dask-jobqueue)")
     out.add_argument("--checkpoint", metavar="FILE",
                      help="record finished groups here and resume from it")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -140,11 +146,8 @@ def _check_output(path, option):
 def run_measure(args):
     """Run ``lensmc measure`` from parsed arguments; returns the exit status."""
     from .measure import MeasureConfig
-    from .pipeline import (DetectionConfig, PipelineConfig, detect_and_segment, load_exposure,
-                           load_psf, measure_catalogue, write_catalogue)
+    from .pipeline import DetectionConfig, PipelineConfig
     from .pipeline.catalogue import _format
-    from .pipeline.detection import detect as sep_detect
-    from .pipeline.detection import with_segmentation
 
     n = len(args.image)
     for path in args.image + args.psf:
@@ -157,6 +160,9 @@ def run_measure(args):
         raise InvalidArgumentError(f"--catalog: {args.catalog} does not exist")
     if args.workers < 1:
         raise InvalidArgumentError("--workers: must be at least 1")
+    if args.scheduler and args.workers != 1:
+        raise InvalidArgumentError("--workers: not with --scheduler (the cluster has the "
+                                   "workers)")
     if args.seed < 0:
         raise InvalidArgumentError("--seed: must be non-negative")
     format = _format(args.output, args.format)
@@ -190,8 +196,8 @@ def run_measure(args):
     if args.samples is not None:
         measure_config.sampler.samples = args.samples
     if args.sampler is not None:
-        from . import _core
-        measure_config.sampler.kind = _core.SamplerKind.__members__[args.sampler]
+        kinds = type(measure_config.sampler.kind).__members__
+        measure_config.sampler.kind = kinds[args.sampler]
     if args.star_size_cut is not None:
         measure_config.star_size_cut = args.star_size_cut
     try:
@@ -213,12 +219,46 @@ def run_measure(args):
     if args.chains and args.fast:
         raise InvalidArgumentError("--chains: there are no chains with --fast (MAP only)")
 
+    # Before reading any pixels, so that an unreachable scheduler fails fast.
+    client = _connect(args.scheduler) if args.scheduler else None
+    try:
+        return _load_and_measure(args, format, measure_config, config, detection, client,
+                                 dict(weights=weights, rms=rms, masks=masks, good=good,
+                                      segmentations=segmentations, zero_points=zero_points,
+                                      gains=gains, times=times, biases=biases,
+                                      oversampling=oversampling))
+    finally:
+        if client is not None:
+            client.close()
+
+
+def _connect(address):
+    from .pipeline.executor import connect
+
+    try:
+        return connect(address)
+    except InvalidArgumentError as error:
+        raise InvalidArgumentError(f"--{error}") from None
+
+
+def _load_and_measure(args, format, measure_config, config, detection, client, per_image):
+    """Read the inputs, detect if needed, measure and write; returns the exit status.
+
+    `per_image` holds the per-image file and header options, one list each."""
+    from .pipeline import (detect_and_segment, load_exposure, load_psf, measure_catalogue,
+                           write_catalogue)
+    from .pipeline.detection import detect as sep_detect
+    from .pipeline.detection import with_segmentation
+
+    n, p = len(args.image), per_image
     start = time.perf_counter()
-    exposures = [load_exposure(args.image[k], weight=weights[k], rms=rms[k], mask=masks[k],
-                               good_mask=good[k], segmentation=segmentations[k],
-                               gain=gains[k], exposure_time=times[k], zero_point=zero_points[k],
-                               bias=biases[k]) for k in range(n)]
-    psfs = [load_psf(path, oversampling=oversampling[k]) for k, path in enumerate(args.psf)]
+    exposures = [load_exposure(args.image[k], weight=p["weights"][k], rms=p["rms"][k],
+                               mask=p["masks"][k], good_mask=p["good"][k],
+                               segmentation=p["segmentations"][k], gain=p["gains"][k],
+                               exposure_time=p["times"][k], zero_point=p["zero_points"][k],
+                               bias=p["biases"][k]) for k in range(n)]
+    psfs = [load_psf(path, oversampling=p["oversampling"][k])
+            for k, path in enumerate(args.psf)]
     have_segmentation = all(e.segmentation is not None for e in exposures)
     if args.catalog:
         catalogue = args.catalog
@@ -237,7 +277,7 @@ def run_measure(args):
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
                                config=config, workers=args.workers,
                                checkpoint=args.checkpoint, progress=not args.no_progress,
-                               return_chains=args.chains)
+                               return_chains=args.chains, client=client)
     table, chains = result if args.chains else (result, None)
     write_catalogue(table, args.output, chains=chains, format=format)
     flagged = int((table["FIT_FLAGS"] != 0).sum()) if len(table) else 0

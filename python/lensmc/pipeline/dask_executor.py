@@ -1,0 +1,80 @@
+"""Running a catalogue's tasks on a ``dask.distributed`` cluster.
+
+The run's inputs travel once per worker, inside a worker plugin that builds the worker's
+context in its ``setup`` (also on workers that join late or replace a lost one). The
+plugin is registered under a name keyed by the run's fingerprint, tasks look it up on
+their worker, and it is removed when the run ends. A batch lost with its worker is rerun
+by the scheduler; its rows are recorded once, when it first completes.
+"""
+
+from __future__ import annotations
+
+import logging
+from typing import Any, Iterator, List, Optional, Sequence
+
+from distributed import WorkerPlugin, as_completed, get_worker
+
+from .executor import RunInputs, batches, measure_batch
+from .group_measurement import GroupResult, WorkerContext
+from .tasks import GroupTask
+
+__all__ = ["DaskExecutor"]
+
+log = logging.getLogger(__name__)
+
+
+def _plugin_name(key: str) -> str:
+    return f"lensmc-run-{key[:16]}"
+
+
+class _ContextPlugin(WorkerPlugin):
+    """Holds a run's context on a worker; pickled once per worker with the run's inputs."""
+
+    def __init__(self, inputs: RunInputs) -> None:
+        self.inputs = inputs
+        self.name = _plugin_name(inputs.key)
+        self.context: Optional[WorkerContext] = None
+
+    def setup(self, worker: Any) -> None:
+        self.context = self.inputs.build_context()
+
+    def teardown(self, worker: Any) -> None:
+        self.context = None
+
+
+def _dask_batch(name: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
+    plugin = get_worker().plugins[name]
+    if plugin.context is None:  # defensive: setup always runs first on a live worker
+        plugin.setup(None)
+    return measure_batch(plugin.context, tasks)
+
+
+class DaskExecutor:
+    """Run the tasks on a ``dask.distributed`` cluster through `client`.
+
+    Parameters
+    ----------
+    inputs : RunInputs
+    client : distributed.Client
+    """
+
+    def __init__(self, inputs: RunInputs, client: Any) -> None:
+        self.inputs = inputs
+        self.client = client
+        self.workers = max(1, len(client.scheduler_info().get("workers", {})))
+
+    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
+        """Yield each task's result as its batch finishes."""
+        plugin = _ContextPlugin(self.inputs)
+        self.client.register_plugin(plugin, name=plugin.name)
+        futures = [self.client.submit(_dask_batch, plugin.name, batch, pure=False)
+                   for batch in batches(tasks, self.workers)]
+        try:
+            for future in as_completed(futures):
+                yield from future.result()
+        finally:
+            self.client.cancel(futures)
+            try:
+                self.client.unregister_worker_plugin(plugin.name)
+            except Exception as error:  # the cluster may be gone: nothing is left to free
+                log.debug("could not unregister %s: %s", plugin.name, error)

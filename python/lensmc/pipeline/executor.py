@@ -1,0 +1,172 @@
+"""How a run's tasks are executed: in this process, in a local pool of processes, or on a
+``dask.distributed`` cluster, all through the same :func:`measure_batch`.
+
+A worker gets the run once, as a :class:`RunInputs` (exposures, PSFs, catalogue columns,
+settings as plain values, the template bank's parameters: all picklable), and builds its
+:class:`~.group_measurement.WorkerContext` from it; tasks then carry only catalogue row
+numbers. Nothing relies on fork: the local pool starts its workers with "spawn", and a
+Dask worker may run on another machine.
+
+- :class:`InProcessExecutor`: the caller's process, with the caller's objects.
+- :class:`ProcessPoolExecutor`: ``workers`` local processes; the pool's initializer builds
+  each worker's context once.
+- :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
+  that Dask is imported only when used).
+
+Tasks are sent in batches of groups in catalogue order (a batch is the natural place for a
+sky tile of groups to become the unit of work). Results come back in completion order;
+the run orders the rows by catalogue position, so the output does not depend on the
+executor or the number of workers.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import inspect
+import logging
+import multiprocessing
+from dataclasses import dataclass
+from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
+
+import numpy as np
+
+from ..errors import InvalidArgumentError
+from ..rendering import TemplateBank
+from .group_measurement import GroupResult, WorkerContext, measure_group_task
+from .inputs import ExposureInput, PSFInput
+from .tasks import GroupTask
+
+__all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ProcessPoolExecutor",
+           "connect"]
+
+log = logging.getLogger(__name__)
+
+#: Seconds to wait for a scheduler before giving up.
+CONNECT_TIMEOUT = 10.0
+
+
+def bank_parameters(bank: TemplateBank) -> Dict[str, float]:
+    """The constructor arguments that rebuild `bank` (its profile configuration)."""
+    names = [n for n in inspect.signature(TemplateBank.__init__).parameters if n != "self"]
+    return {n: getattr(bank.config, n) for n in names}
+
+
+@dataclass
+class RunInputs:
+    """Everything a worker needs for a run, as picklable values.
+
+    Attributes
+    ----------
+    key : str
+        The run's fingerprint (names the Dask worker plugin).
+    exposures, psfs : lists of ExposureInput and PSFInput
+        PSFs given as callables must be picklable to run outside this process.
+    catalogue : dict of numpy.ndarray
+    config : PipelineConfig
+    measure_config : dict
+        The measurement settings as plain values (``measure_config_to_dict``).
+    bank : dict
+        The template bank's constructor arguments.
+    zero_point : float
+    """
+
+    key: str
+    exposures: List[ExposureInput]
+    psfs: List[PSFInput]
+    catalogue: Mapping[str, np.ndarray]
+    config: Any
+    measure_config: Dict[str, Any]
+    bank: Dict[str, float]
+    zero_point: float
+
+    def build_context(self, bank: Optional[TemplateBank] = None) -> WorkerContext:
+        """The worker context of this run (a new template bank unless one is given)."""
+        from .run import measure_config_from_dict  # run.py imports this module
+
+        return WorkerContext(
+            exposures=self.exposures, psfs=self.psfs, catalogue=self.catalogue,
+            config=self.config, measure_config=measure_config_from_dict(self.measure_config),
+            bank=bank or TemplateBank(**self.bank), zero_point=self.zero_point,
+            factors=[e.electron_rate_factor(self.zero_point) for e in self.exposures])
+
+
+def measure_batch(context: WorkerContext, tasks: Sequence[GroupTask]) -> List[GroupResult]:
+    """Measure a batch of tasks, in order; the one task function of every executor."""
+    return [measure_group_task(context, task) for task in tasks]
+
+
+def batches(tasks: Sequence[GroupTask], workers: int, largest: int = 8) -> List[List[GroupTask]]:
+    """Consecutive batches of about a quarter of an even share, 1 to `largest` tasks each:
+    small enough to balance the load, large enough to amortise a round trip."""
+    size = max(1, min(largest, len(tasks) // (4 * max(workers, 1))))
+    return [list(tasks[k:k + size]) for k in range(0, len(tasks), size)]
+
+
+class InProcessExecutor:
+    """Run the tasks in this process, one after the other."""
+
+    def __init__(self, context: WorkerContext) -> None:
+        self.context = context
+        self.workers = 1
+
+    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
+        """Yield each task's result as it finishes."""
+        for task in tasks:
+            yield measure_group_task(self.context, task)
+
+
+# The context of the run a pool worker process serves, set by the pool's initializer in
+# that process only (the parent never sets it, and a spawned worker inherits nothing).
+_POOL_WORKER: Dict[str, WorkerContext] = {}
+
+
+def _start_pool_worker(inputs: RunInputs) -> None:
+    _POOL_WORKER.clear()
+    _POOL_WORKER[inputs.key] = inputs.build_context()
+
+
+def _pool_batch(key: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
+    return measure_batch(_POOL_WORKER[key], tasks)
+
+
+class ProcessPoolExecutor:
+    """Run the tasks on `workers` local processes, started with "spawn".
+
+    The inputs are pickled once per worker (as the initializer's argument), not per task.
+    """
+
+    def __init__(self, inputs: RunInputs, workers: int) -> None:
+        self.inputs = inputs
+        self.workers = workers
+
+    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
+        """Yield each task's result as its batch finishes."""
+        context = multiprocessing.get_context("spawn")
+        with concurrent.futures.ProcessPoolExecutor(
+                self.workers, mp_context=context, initializer=_start_pool_worker,
+                initargs=(self.inputs,)) as pool:
+            futures = [pool.submit(_pool_batch, self.inputs.key, batch)
+                       for batch in batches(tasks, self.workers)]
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    yield from future.result()
+            finally:
+                for future in futures:
+                    future.cancel()
+
+
+def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
+    """A ``distributed.Client`` of the scheduler at `address` (``tcp://HOST:PORT``).
+
+    Raises
+    ------
+    InvalidArgumentError
+        If the scheduler cannot be reached within `timeout` seconds (naming ``scheduler``).
+    """
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=f"{timeout}s", set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as error:
+        raise InvalidArgumentError(f"scheduler: cannot reach {address} within {timeout:g} s "
+                                   f"({type(error).__name__}: {error})") from None

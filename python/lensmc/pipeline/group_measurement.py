@@ -1,0 +1,217 @@
+"""Measuring one object group from explicit inputs: stamps, local WCS, the engine, rows.
+
+:func:`measure_group_task` is a pure function of a :class:`WorkerContext` (everything a
+worker holds for a run: exposures, PSFs, catalogue, settings, the template bank and the
+caches built from them) and a :class:`~.tasks.GroupTask`. It never raises: a group that
+fails comes back as flagged rows. Its random stream is seeded from (seed, the group's
+first object id), so its rows do not depend on where, when or next to what it runs.
+
+Per group and exposure (paper Sect. 2.4): the stamp side follows the object's size
+(:mod:`.stamp_sizing`); the mask combines the user's mask and the segments of other
+groups, dilated by one pixel, the local median background is subtracted and the noise
+estimated after masking (:mod:`.stamps`); the local WCS Jacobian comes from 9 points on a
+0.3" grid by least squares, in the tangent plane at the group centre; each exposure's own
+WCS places the objects in its pixels, which carries the astrometric offsets between
+dithered exposures; pixels are normalised to e-/s at the mean zero point.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
+from ..rendering import PSFConvolver, TemplateBank
+from .catalogue import PIPELINE_FLAGS, empty_row
+from .inputs import ExposureInput, PSFInput
+from .local_wcs import local_jacobian
+from .rows import fill_row, finish_row, flag_rows
+from .stamp_sizing import choose_stamp, psf_radii
+from .stamps import cut_stamp
+from .tasks import GroupTask
+
+__all__ = ["WorkerContext", "GroupResult", "measure_group_task", "engine_id"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class WorkerContext:
+    """What a worker holds for one run; built once per worker, shared by its tasks.
+
+    Attributes
+    ----------
+    exposures : list of ExposureInput
+    psfs : list of PSFInput
+        One per exposure.
+    catalogue : dict of numpy.ndarray
+        ``id``, ``ra``, ``dec``, ``size`` (:func:`~lensmc.pipeline.inputs.read_catalogue`).
+    config : PipelineConfig
+    measure_config : MeasureConfig
+    bank : TemplateBank
+    zero_point : float
+        The common zero point of the output fluxes (the exposures' mean).
+    factors : list of float
+        Per exposure, ADU → e-/s at `zero_point`.
+
+    Notes
+    -----
+    The PSF convolvers (one per exposure and stamp size for image PSFs) and the PSFs'
+    light radii are cached here as tasks need them. The caches are guarded by a lock, so
+    threads of one process may share a context; a cached value is the same whichever
+    task built it, so caching never changes a result.
+    """
+
+    exposures: List[ExposureInput]
+    psfs: List[PSFInput]
+    catalogue: Mapping[str, np.ndarray]
+    config: Any
+    measure_config: MeasureConfig
+    bank: TemplateBank
+    zero_point: float
+    factors: List[float]
+    _convolvers: Dict[Tuple[int, int], PSFConvolver] = field(default_factory=dict, repr=False)
+    _psf_radii: Dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+    _lock: Any = field(default_factory=threading.Lock, repr=False)
+
+    def convolver(self, e: int, n: int, x: float, y: float) -> PSFConvolver:
+        """The PSF convolver of exposure `e` for stamps of side `n` at pixel (x, y)."""
+        psf = self.psfs[e]
+        if psf.function is not None:  # varies with position: never cached
+            return PSFConvolver(psf.at(x, y), stamp_size=n, oversampling=psf.oversampling,
+                                centre=psf.centre)
+        with self._lock:
+            cached = self._convolvers.get((e, n))
+        if cached is None:
+            cached = PSFConvolver(psf.image, stamp_size=n, oversampling=psf.oversampling,
+                                  centre=psf.centre)
+            with self._lock:
+                cached = self._convolvers.setdefault((e, n), cached)
+        return cached
+
+    def psf_radii(self, e: int) -> np.ndarray:
+        """The 50% and 90% light radii of exposure `e`'s PSF, native pixels."""
+        with self._lock:
+            cached = self._psf_radii.get(e)
+        if cached is None:
+            cached = psf_radii(self.psfs[e])
+            with self._lock:
+                cached = self._psf_radii.setdefault(e, cached)
+        return cached
+
+
+@dataclass
+class GroupResult:
+    """The rows (one per member, in task order) and chains (by object id) of one task."""
+
+    task_id: int
+    rows: List[Dict[str, Any]]
+    chains: Dict[int, np.ndarray]
+
+
+def engine_id(object_id: int) -> int:
+    """The engine seeds from unsigned ids: negative catalogue ids (Euclid's) wrap modulo 2^64."""
+    return int(object_id) % (1 << 64)
+
+
+def _group_centre(ra, dec):
+    """Mean position of the members (the RA mean on the circle, so groups across 0 work)."""
+    ra0 = float(np.degrees(np.angle(np.mean(np.exp(1j * np.radians(ra))))) % 360.0)
+    return ra0, float(np.mean(dec))
+
+
+def _group_segments(exposure, xs, ys):
+    """The segment ids under the members' positions (the group's own, never masked)."""
+    segments = set()
+    if exposure.segmentation is not None:
+        ny, nx = exposure.image.shape
+        for x, y in zip(xs, ys):
+            ix, iy = int(np.floor(x + 0.5)), int(np.floor(y + 0.5))
+            if 0 <= ix < nx and 0 <= iy < ny and exposure.segmentation[iy, ix] != 0:
+                segments.add(int(exposure.segmentation[iy, ix]))
+    return segments
+
+
+def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
+    """Every exposure's stamp of the group: (engine exposures, unmasked fractions,
+    exposures covering the centre, stamp side or None)."""
+    cat, config = context.catalogue, context.config
+    ra0, dec0 = _group_centre(ra, dec)
+    stamps, unmasked, covered, n = [], [], 0, None
+    for e, exposure in enumerate(context.exposures):
+        xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
+                  for v in exposure.wcs.world_to_pixel_values(ra, dec))
+        xc, yc = (float(v) for v in exposure.wcs.world_to_pixel_values(ra0, dec0))
+        ny, nx = exposure.image.shape
+        if not (np.isfinite(xc) and np.isfinite(yc)
+                and -0.5 <= xc < nx - 0.5 and -0.5 <= yc < ny - 0.5):
+            continue
+        covered += 1
+        segments = _group_segments(exposure, xs, ys)
+        if n is None:
+            extent = float(np.max(np.hypot(xs - xc, ys - yc)))
+            n = choose_stamp(exposure, context.psfs[e], xc, yc, extent, segments,
+                             cat["size"][list(members)], config.min_stamp,
+                             config.size_factor, radii=context.psf_radii(e))
+        stamp = cut_stamp(exposure, xc, yc, n, segments, context.factors[e], config.noise)
+        if stamp is None:
+            continue
+        scale = config.pixel_scale or exposure.pixel_scale
+        jacobian, _ = local_jacobian(exposure.wcs, xc, yc, ra0, dec0,
+                                     grid=config.jacobian_grid, pixel_scale=scale)
+        # Member positions in the stamp from this exposure's own WCS: they carry the
+        # astrometric offsets between (dithered) exposures.
+        positions = np.column_stack([xs - stamp.origin[0], ys - stamp.origin[1]])
+        stamps.append(Exposure(stamp.data, stamp.weight, context.convolver(e, n, xc, yc),
+                               jacobian, positions))
+        unmasked.append(stamp.unmasked_fraction)
+    return stamps, unmasked, covered, n
+
+
+def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
+    """Measure one group; never raises (a failure flags the group's rows).
+
+    Parameters
+    ----------
+    context : WorkerContext
+    task : GroupTask
+
+    Returns
+    -------
+    GroupResult
+        One row per member in task order, and the kept chains when
+        ``measure_config.keep_chain`` is set.
+    """
+    cat, members = context.catalogue, list(task.members)
+    ids = [int(cat["id"][i]) for i in members]
+    rows = [empty_row(i, task.group_id, task.group_size) for i in ids]
+    chains: Dict[int, np.ndarray] = {}
+    try:
+        ra, dec = cat["ra"][members], cat["dec"][members]
+        if not (np.all(np.isfinite(ra)) and np.all(np.isfinite(dec))):
+            flag_rows(rows, PIPELINE_FLAGS["OFF_IMAGE"] | task.flags)
+            return GroupResult(task.task_id, rows, chains)
+        stamps, unmasked, covered, n = _stamps(context, members, ra, dec)
+        if covered == 0 or not stamps:
+            flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else MEASUREMENT_FLAGS["NO_DATA"]
+            flag_rows(rows, flag | task.flags, n or 0)
+            return GroupResult(task.task_id, rows, chains)
+        results = measure_group(stamps, [engine_id(i) for i in ids], context.bank,
+                                context.measure_config)
+        for r, m, i in zip(rows, results, members):
+            fill_row(r, m, cat, i, context.zero_point)
+            finish_row(r, m["flags"], task.flags, len(stamps), len(context.exposures), n,
+                       float(np.mean(unmasked)))
+            if context.measure_config.keep_chain:
+                chain = np.asarray(m["chain"], dtype=np.float64)
+                if chain.size:
+                    chains[r["OBJECT_ID"]] = chain
+    except Exception as error:  # one bad group must not stop the catalogue
+        log.warning("group %d (objects %s) failed: %s", task.group_id, ids, error)
+        flag_rows(rows, PIPELINE_FLAGS["MEASUREMENT_ERROR"] | task.flags)
+        chains = {}
+    return GroupResult(task.task_id, rows, chains)
