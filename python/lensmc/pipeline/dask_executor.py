@@ -70,7 +70,7 @@ class DaskExecutor:
         futures = [self.client.submit(_dask_batch, plugin.name, batch, pure=False)
                    for batch in batches(tasks, self.workers)]
         try:
-            for future in as_completed(futures):
+            for future in as_completed(futures, loop=self.client.loop):
                 yield from future.result()
         finally:
             self.client.cancel(futures)

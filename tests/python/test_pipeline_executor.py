@@ -1,0 +1,190 @@
+"""The executors of a catalogue run: in-process, a local pool of spawned processes, and a
+real two-worker ``distributed.LocalCluster``; checkpoints resumed on each; the CLI's
+``--scheduler`` with an address nobody listens on.
+
+A tiny simulated field (5 galaxies, 2 dithered exposures) and MAP-only fits keep the module
+to well under a minute on 2 cores; the cluster is started once for the module.
+"""
+
+import json
+import logging
+import socket
+import time
+
+import numpy as np
+import pytest
+
+from lensmc import MEASUREMENT_FLAGS, MeasureConfig, TemplateBank
+from lensmc.cli import main
+from lensmc.errors import InvalidArgumentError
+from lensmc.pipeline import load_exposure, load_psf, measure_catalogue
+from lensmc.pipeline.executor import connect
+from lensmc.simulation import SimulationConfig, simulate_field
+
+distributed = pytest.importorskip("distributed")
+
+
+def fast():
+    config = MeasureConfig()
+    config.map_only = True
+    return config
+
+
+@pytest.fixture(scope="module")
+def field(tmp_path_factory):
+    """5 galaxies on a grid, 2 sub-pixel-dithered exposures, read back from FITS files."""
+    config = SimulationConfig()
+    config.layout.kind = "grid"
+    config.layout.n_galaxies = 5
+    config.layout.n_stars = 0
+    config.instrument.n_exposures = 2
+    config.instrument.dither = "subpixel"
+    config.shear.n_clones = 1
+    config.population.galaxy_magnitudes = (20.5, 22.0)
+    result = simulate_field(config, tmp_path_factory.mktemp("executor_field"), seed=5)
+    exposures = [load_exposure(f.image) for f in result.exposures]
+    psfs = [load_psf(f.psf) for f in result.exposures]
+    files = (result.exposures[0].image, result.exposures[0].psf)
+    return exposures, psfs, result.truth["OBJECT_ID", "RA", "DEC"], files
+
+
+@pytest.fixture(scope="module")
+def bank():
+    return TemplateBank()
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A real local cluster: 2 worker processes of 1 thread each."""
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster, set_as_default=False) as c:
+        c.wait_for_workers(2, timeout=60)
+        yield c
+
+
+@pytest.fixture(scope="module")
+def reference(field, bank):
+    """The in-process catalogue, against which every executor is compared."""
+    exposures, psfs, catalogue, _ = field
+    return measure_catalogue(exposures, psfs, catalogue, measure_config=fast(), bank=bank,
+                             progress=False)
+
+
+def run(field, bank, **kwargs):
+    exposures, psfs, catalogue, _ = field
+    kwargs.setdefault("progress", False)
+    return measure_catalogue(exposures, psfs, catalogue, measure_config=fast(), bank=bank,
+                             **kwargs)
+
+
+def assert_identical(a, b):
+    """Every column equal bit for bit (NaN == NaN, and -0.0 != 0.0)."""
+    assert a.colnames == b.colnames
+    for name in a.colnames:
+        x, y = np.asarray(a[name]), np.asarray(b[name])
+        assert x.dtype == y.dtype and x.tobytes() == y.tobytes(), name
+
+
+def test_reference_run_measures_every_object(reference, field):
+    assert len(reference) == len(field[2])
+    assert np.array_equal(reference["OBJECT_ID"], field[2]["OBJECT_ID"])
+    # No pipeline flag (bits 16 and up): every object was cut, measured and recorded.
+    assert np.all(reference["FIT_FLAGS"] < (1 << 16))
+    assert np.all(np.isfinite(reference["G1"])) and np.all(reference["LIKELIHOOD_CALLS"] > 0)
+
+
+def test_spawned_process_pool_gives_identical_rows(field, bank, reference):
+    assert_identical(reference, run(field, bank, workers=2))
+
+
+def test_local_cluster_gives_identical_rows_and_cleans_up(field, bank, reference, client):
+    assert_identical(reference, run(field, bank, client=client))
+    # The run's context plugin is gone from every worker afterwards.
+    left = client.run(lambda dask_worker: [n for n in dask_worker.plugins
+                                           if n.startswith("lensmc-run")])
+    assert len(left) == 2 and all(v == [] for v in left.values())
+
+
+def test_client_and_workers_together_are_refused(field, bank, client):
+    with pytest.raises(InvalidArgumentError, match="workers"):
+        run(field, bank, client=client, workers=2)
+
+
+def _truncate(path, kept):
+    """Keep the header and the first `kept` finished tasks (as a killed run leaves it)."""
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(lines[:1 + kept]) + "\n")
+    return len(lines) - 1
+
+
+def _measured(caplog):
+    """Objects measured by the last run, from its summary line."""
+    lines = [r.getMessage() for r in caplog.records if "objects measured" in r.getMessage()]
+    return int(lines[-1].split()[0])
+
+
+@pytest.mark.parametrize("executor", ["in-process", "processes", "dask"])
+def test_resume_from_a_checkpoint_on_each_executor(field, bank, reference, client, tmp_path,
+                                                   caplog, executor):
+    options = {"in-process": {}, "processes": {"workers": 2}, "dask": {"client": client}}
+    path = tmp_path / "run.ckpt"
+    caplog.set_level(logging.INFO, logger="lensmc.pipeline.run")
+    # The first run in-process (the executors' full runs are tested above), then resumed
+    # on the executor under test.
+    assert_identical(reference, run(field, bank, checkpoint=path))
+    header = json.loads(path.read_text().splitlines()[0])
+    assert header["lensmc_checkpoint"] == 3 and len(header["fingerprint"]) == 64
+    tasks = _truncate(path, 2)
+    assert tasks == len(reference)  # one object per group on this grid
+    resumed = run(field, bank, checkpoint=path, **options[executor])
+    assert_identical(reference, resumed)
+    assert _measured(caplog) == tasks - 2
+    # The checkpoint is complete again: a third run measures nothing.
+    assert_identical(reference, run(field, bank, checkpoint=path, **options[executor]))
+    assert _measured(caplog) == 0
+
+
+def test_checkpoint_of_another_version_is_refused(field, bank, tmp_path, monkeypatch):
+    path = tmp_path / "run.ckpt"
+    run(field, bank, checkpoint=path)
+    monkeypatch.setattr("lensmc.pipeline.checkpoint.__version__", "0.0.0-other")
+    with pytest.raises(InvalidArgumentError, match="version"):
+        run(field, bank, checkpoint=path)
+
+
+def test_progress_and_summary(field, bank, reference, capsys):
+    run(field, bank, progress=True)
+    err = capsys.readouterr().err
+    assert "5/5" in err and "obj" in err  # the bar counts objects
+    summary = err.strip().splitlines()[-1]
+    assert "5 of 5 objects measured" in summary and "objects/s" in summary
+    assert "failures 0" in summary and "in-process" in summary
+    # Flags by name, with the number of rows that have each.
+    for name, bit in MEASUREMENT_FLAGS.items():
+        count = int(np.count_nonzero(reference["FIT_FLAGS"] & bit))
+        assert (f"{name} {count}" in summary) == (count > 0), name
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_a_clear_error_within_30_s(field, tmp_path, capsys):
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    start = time.perf_counter()
+    with pytest.raises(InvalidArgumentError, match="scheduler: cannot reach"):
+        connect(address, timeout=2)
+    assert time.perf_counter() - start < 10
+    # The command line: exit status 2, a message naming the option, in under 30 s.
+    image, psf = field[3]
+    start = time.perf_counter()
+    status = main(["measure", "--image", str(image), "--psf", str(psf), "--fast",
+                   "--output", str(tmp_path / "out.fits"), "--scheduler", address,
+                   "--no-progress"])
+    assert status == 2
+    assert time.perf_counter() - start < 30
+    assert "--scheduler: cannot reach" in capsys.readouterr().err
+    assert not (tmp_path / "out.fits").exists()
