@@ -103,6 +103,9 @@ def add_measure_parser(subparsers):
                      help="keep the MCMC chains in a second table (FITS HDU CHAINS)")
     out.add_argument("--workers", type=int, default=1,
                      help="local processes (default 1; results do not depend on it)")
+    out.add_argument("--threads", type=int, default=1,
+                     help="threads of one process, sharing the inputs (default 1; not with "
+                          "--workers or --scheduler; results do not depend on it)")
     out.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="run the groups on this running dask.distributed scheduler "
                           "(started with `dask scheduler` and `dask worker`, or dask-jobqueue)")
@@ -160,6 +163,10 @@ def run_measure(args):
         raise InvalidArgumentError(f"--catalog: {args.catalog} does not exist")
     if args.workers < 1:
         raise InvalidArgumentError("--workers: must be at least 1")
+    if args.threads < 1:
+        raise InvalidArgumentError("--threads: must be at least 1")
+    if args.threads != 1 and (args.workers != 1 or args.scheduler):
+        raise InvalidArgumentError("--threads: not with --workers or --scheduler")
     if args.scheduler and args.workers != 1:
         raise InvalidArgumentError("--workers: not with --scheduler (the cluster has the "
                                    "workers)")
@@ -277,7 +284,8 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
                                config=config, workers=args.workers,
                                checkpoint=args.checkpoint, progress=not args.no_progress,
-                               return_chains=args.chains, client=client)
+                               return_chains=args.chains, client=client,
+                               threads=args.threads)
     table, chains = result if args.chains else (result, None)
     write_catalogue(table, args.output, chains=chains, format=format)
     flagged = int((table["FIT_FLAGS"] != 0).sum()) if len(table) else 0

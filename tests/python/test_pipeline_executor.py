@@ -13,6 +13,7 @@ import time
 
 import numpy as np
 import pytest
+from astropy.table import Table
 
 from lensmc import MEASUREMENT_FLAGS, MeasureConfig, TemplateBank
 from lensmc.cli import main
@@ -106,9 +107,33 @@ def test_local_cluster_gives_identical_rows_and_cleans_up(field, bank, reference
     assert len(left) == 2 and all(v == [] for v in left.values())
 
 
-def test_client_and_workers_together_are_refused(field, bank, client):
+def test_threads_give_identical_rows(field, bank, reference):
+    assert_identical(reference, run(field, bank, threads=2))
+    assert_identical(reference, run(field, bank, threads=3))
+
+
+def test_client_workers_and_threads_together_are_refused(field, bank, client):
     with pytest.raises(InvalidArgumentError, match="workers"):
         run(field, bank, client=client, workers=2)
+    with pytest.raises(InvalidArgumentError, match="threads"):
+        run(field, bank, workers=2, threads=2)
+    with pytest.raises(InvalidArgumentError, match="threads"):
+        run(field, bank, threads=0)
+
+
+def test_cli_measures_on_a_running_scheduler(field, client, tmp_path, capsys):
+    image, psf = field[3]
+    output = tmp_path / "shear.fits"
+    status = main(["measure", "--image", str(image), "--psf", str(psf), "--fast",
+                   "--output", str(output), "--scheduler", client.scheduler.address])
+    assert status == 0, capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "dask, 2 worker(s)" in err
+    table = Table.read(output)
+    assert len(table) >= 4 and np.all(table["FIT_FLAGS"] < (1 << 16))
+    assert main(["measure", "--image", str(image), "--psf", str(psf), "--output",
+                 str(output), "--scheduler", client.scheduler.address, "--workers", "2"]) == 2
+    assert "--workers: not with --scheduler" in capsys.readouterr().err
 
 
 def _truncate(path, kept):

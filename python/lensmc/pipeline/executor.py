@@ -8,6 +8,7 @@ numbers. Nothing relies on fork: the local pool starts its workers with "spawn",
 Dask worker may run on another machine.
 
 - :class:`InProcessExecutor`: the caller's process, with the caller's objects.
+- :class:`ThreadExecutor`: ``threads`` threads of the caller's process, sharing its context.
 - :class:`ProcessPoolExecutor`: ``workers`` local processes; the pool's initializer builds
   each worker's context once.
 - :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
@@ -36,8 +37,8 @@ from .group_measurement import GroupResult, WorkerContext, measure_group_task
 from .inputs import ExposureInput, PSFInput
 from .tasks import GroupTask
 
-__all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ProcessPoolExecutor",
-           "connect"]
+__all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ThreadExecutor",
+           "ProcessPoolExecutor", "connect"]
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +114,30 @@ class InProcessExecutor:
         """Yield each task's result as it finishes."""
         for task in tasks:
             yield measure_group_task(self.context, task)
+
+
+class ThreadExecutor:
+    """Run the tasks on `threads` threads of this process, sharing one context.
+
+    The engine releases the GIL while it measures, and the bank, the convolvers and the
+    inputs are read-only (the context's caches are locked), so threads share them all.
+    """
+
+    def __init__(self, context: WorkerContext, threads: int) -> None:
+        self.context = context
+        self.workers = threads
+
+    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
+        """Yield each task's result as its batch finishes."""
+        with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
+            futures = [pool.submit(measure_batch, self.context, batch)
+                       for batch in batches(tasks, self.workers)]
+            try:
+                for future in concurrent.futures.as_completed(futures):
+                    yield from future.result()
+            finally:
+                for future in futures:
+                    future.cancel()
 
 
 # The context of the run a pool worker process serves, set by the pool's initializer in

@@ -28,7 +28,8 @@ from ..measure import MeasureConfig
 from ..rendering import TemplateBank
 from .catalogue import build_chain_table, build_table
 from .checkpoint import Checkpoint, fingerprint
-from .executor import InProcessExecutor, ProcessPoolExecutor, RunInputs, bank_parameters
+from .executor import (InProcessExecutor, ProcessPoolExecutor, RunInputs, ThreadExecutor,
+                       bank_parameters)
 from .inputs import ExposureInput, PSFInput, read_catalogue
 from .progress import Progress, summarise
 from .stamp_sizing import STAMP_SIZES
@@ -130,7 +131,13 @@ def measure_config_from_dict(values):
     return config
 
 
-def _check_inputs(exposures, psfs, workers, client):
+def _positive_integer(value, name):
+    if isinstance(value, bool) or not (int(value) == value and value >= 1):
+        raise InvalidArgumentError(f"{name}: must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _check_inputs(exposures, psfs, workers, threads, client):
     exposures, psfs = list(exposures), list(psfs)
     if not exposures:
         raise InvalidArgumentError("exposures: need at least one exposure")
@@ -145,12 +152,48 @@ def _check_inputs(exposures, psfs, workers, client):
     for k, p in enumerate(psfs):
         if not isinstance(p, PSFInput):
             raise InvalidArgumentError(f"psfs[{k}]: expected a PSFInput")
-    if isinstance(workers, bool) or not (int(workers) == workers and workers >= 1):
-        raise InvalidArgumentError(f"workers: must be a positive integer, got {workers!r}")
+    workers = _positive_integer(workers, "workers")
+    threads = _positive_integer(threads, "threads")
     if client is not None and workers != 1:
         raise InvalidArgumentError("workers: the cluster of `client` decides the workers; "
                                    "give one or the other")
-    return exposures, psfs, int(workers)
+    if threads != 1 and (workers != 1 or client is not None):
+        raise InvalidArgumentError("threads: measure on threads of this process, or on "
+                                   "worker processes (workers, client), not both")
+    return exposures, psfs, workers, threads
+
+
+def _executor(inputs, bank, todo, workers, threads, client):
+    """The executor of a run and its name (one task needs no pool)."""
+    if client is not None:
+        from .dask_executor import DaskExecutor  # Dask is imported only when used
+
+        return DaskExecutor(inputs, client), "dask"
+    if workers > 1 and len(todo) > 1:
+        return ProcessPoolExecutor(inputs, workers), "processes"
+    if threads > 1 and len(todo) > 1:
+        return ThreadExecutor(inputs.build_context(bank), threads), "threads"
+    return InProcessExecutor(inputs.build_context(bank)), "in-process"
+
+
+def _execute(executor, todo, done, store, bar):
+    """Run `todo`, recording each result in `done` (and the checkpoint) once, as it comes
+    back; returns the number of objects measured."""
+    measured = 0
+    try:
+        for result in executor.run(todo):
+            if result.task_id in done:  # a batch rerun after a lost worker: recorded once
+                continue
+            done[result.task_id] = (result.rows, result.chains)
+            if store:
+                store.append(result)
+            measured += len(result.rows)
+            bar.update(result)
+    finally:
+        bar.close()
+        if store:
+            store.close()
+    return measured
 
 
 def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInput],
@@ -159,7 +202,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
                       bank: Optional[TemplateBank] = None,
                       checkpoint: Optional[Union[str, os.PathLike]] = None,
                       progress: bool = True, return_chains: bool = False,
-                      client: Any = None) -> Union[Table, Tuple[Table, Table]]:
+                      client: Any = None,
+                      threads: int = 1) -> Union[Table, Tuple[Table, Table]]:
     """Measure every object of `catalogue` on `exposures`.
 
     Parameters
@@ -185,6 +229,9 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     client : distributed.Client, optional
         Run the groups on this Dask cluster instead (then `workers` must stay 1). The
         inputs are sent once per worker; PSF callables must be picklable.
+    threads : int
+        Threads of this process, sharing the bank, convolvers and inputs (with
+        ``workers=1`` and no `client`); results do not depend on it.
 
     Returns
     -------
@@ -199,7 +246,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     measure_config = measure_config_from_dict(measure_config_to_dict(measure_config))
     if return_chains:
         measure_config.keep_chain = True
-    exposures, psfs, workers = _check_inputs(exposures, psfs, workers, client)
+    exposures, psfs, workers, threads = _check_inputs(exposures, psfs, workers, threads,
+                                                      client)
     cat = read_catalogue(catalogue, wcs=exposures[0].wcs)
     zero_point = float(np.mean([e.zero_point for e in exposures]))
     tasks = build_tasks(cat, config.r_friend, config.max_group_size)
@@ -213,35 +261,14 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
         store = Checkpoint(checkpoint, key)
         done = store.resume(t.task_id for t in tasks)
     todo = [t for t in tasks if t.task_id not in done]
+    # The workers' key: the fingerprint when there is one, else any name unique to the run.
     inputs = RunInputs(key=key or uuid.uuid4().hex, exposures=exposures, psfs=psfs,
-                       catalogue=cat, config=config,
-                       measure_config=measure_config_to_dict(measure_config),
+                       catalogue=cat, config=config, measure_config=settings["measure"],
                        bank=bank_parameters(bank), zero_point=zero_point)
-    if client is not None:
-        from .dask_executor import DaskExecutor
-
-        executor, name = DaskExecutor(inputs, client), "dask"
-    elif workers > 1 and len(todo) > 1:
-        executor, name = ProcessPoolExecutor(inputs, workers), "processes"
-    else:
-        executor, name = InProcessExecutor(inputs.build_context(bank)), "in-process"
-
+    executor, name = _executor(inputs, bank, todo, workers, threads, client)
     start = time.perf_counter()
     bar = Progress(len(cat["id"]), sum(len(rows) for rows, _ in done.values()), progress, name)
-    measured = 0
-    try:
-        for result in executor.run(todo):
-            if result.task_id in done:  # a batch rerun after a lost worker: recorded once
-                continue
-            done[result.task_id] = (result.rows, result.chains)
-            if store:
-                store.append(result)
-            measured += len(result.rows)
-            bar.update(result)
-    finally:
-        bar.close()
-        if store:
-            store.close()
+    measured = _execute(executor, todo, done, store, bar)
 
     by_id, chains = {}, {}
     for rows, task_chains in done.values():
@@ -253,7 +280,7 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     log.info("%s", summary)
     if progress:
         print(f"lensmc: {summary}", file=sys.stderr)
-    header = {"pipeline": config.__dict__, "measure": measure_config_to_dict(measure_config),
+    header = {"pipeline": config.__dict__, "measure": settings["measure"],
               "zero_point": zero_point, "exposures": [e.name for e in exposures]}
     table = build_table(rows, header)
     table.meta["ZP"] = zero_point
