@@ -28,11 +28,6 @@ def gaussian_psf(size=63, sigma=2.1, centre=None):
 
 
 @pytest.fixture(scope="module")
-def bank():
-    return lensmc.TemplateBank()
-
-
-@pytest.fixture(scope="module")
 def psf():
     return gaussian_psf()
 

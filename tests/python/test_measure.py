@@ -51,11 +51,6 @@ def stats(label, values):
 
 
 @pytest.fixture(scope="module")
-def bank():
-    return lensmc.TemplateBank()
-
-
-@pytest.fixture(scope="module")
 def euclid_psf():
     """The library's Euclid-like diffraction PSF (1.2 m, obscured, 3 spiders, 650-950 nm),
     with isophote ellipticity (0.03, 0.01) so that PSF leakage would show in c."""

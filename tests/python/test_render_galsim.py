@@ -236,11 +236,6 @@ def psfs():
             "optical": draw_psf(optical, 0.1 / OVERSAMPLING)}
 
 
-@pytest.fixture(scope="module")
-def bank():
-    return lensmc.TemplateBank()
-
-
 def render(bank, psf, jacobian, n, galaxy, pixel_response=True, exact=True):
     """Our render of `galaxy` = (component, re, e1, e2, du, dv): with every model frequency
     (the exact algorithm) or, if not `exact`, with the default support threshold."""

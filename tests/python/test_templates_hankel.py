@@ -73,11 +73,6 @@ def reference_templates(profile, radius, kappas):
 
 
 @pytest.fixture(scope="module")
-def default_bank():
-    return lensmc.TemplateBank()
-
-
-@pytest.fixture(scope="module")
 def cuspy_bank():
     """A de Vaucouleurs bulge (n = 4) half the disc's size: a cusp at r = 0."""
     return lensmc.TemplateBank(bulge_sersic_index=4.0, bulge_size_ratio=0.5)
@@ -87,8 +82,8 @@ def cuspy_bank():
 # disc exp(-r) cut at 4.5; bulge exp(-b (r / r_h)^(1/n)), b = 2n - 0.331, cut at 4.5 r_h.
 CASES = {
     # name: (bank fixture, component, profile, truncation radius, value tol, exact tol)
-    "disc": ("default_bank", "disc", sersic_profile(1.0, 1.0, 1.0), 4.5, 2e-10, 1e-13),
-    "bulge": ("default_bank", "bulge", sersic_profile(2.0 - 0.331, 0.15, 1.0), 4.5 * 0.15,
+    "disc": ("bank", "disc", sersic_profile(1.0, 1.0, 1.0), 4.5, 2e-10, 1e-13),
+    "bulge": ("bank", "bulge", sersic_profile(2.0 - 0.331, 0.15, 1.0), 4.5 * 0.15,
               1e-13, 1e-13),
     "bulge_n4": ("cuspy_bank", "bulge", sersic_profile(8.0 - 0.331, 0.5, 4.0), 4.5 * 0.5,
                  3e-12, 3e-12),

@@ -1,10 +1,7 @@
-"""Calibration: shear-bias regression (paper App. E), bias split, binned bias, PSF leakage,
-catalogue matching, star/galaxy metrics, and the plots.
-
-The bias tests draw synthetic catalogues with a known m and c, a realistic intrinsic
-ellipticity distribution sheared by the exact ε transformation, per-object measurement
-noise of varying size and the paper's shear weights, so the estimator is checked against
-the truth it was given, and its error bars against the scatter over many realisations.
+"""Shear-bias regression (:mod:`lensmc.calibration.bias`, paper App. E): m and c recovered
+from synthetic catalogues with a known bias, error bars against the scatter over many
+realisations, clone cancellation, the measurement/selection split, binned bias and PSF
+leakage.
 """
 
 import numpy as np
@@ -15,61 +12,17 @@ from lensmc.calibration import (
     bias_split,
     binned_shear_bias,
     fit_line,
-    match_catalogues,
     psf_leakage,
-    roc_curve,
     shear_bias,
-    sheared_ellipticity,
-    star_galaxy_metrics,
 )
 from lensmc.errors import InvalidArgumentError
-
-G_AMPLITUDE = 0.02  # the paper's |g| per patch
-SIGMA_E = 0.3  # shape noise assumed in the shear weight
-
-
-def intrinsic_ellipticities(rng, n, sigma=0.25, e_max=0.9):
-    """Complex ε with Gaussian components of width `sigma`, redrawn above `e_max`."""
-    e = rng.normal(0, sigma, n) + 1j * rng.normal(0, sigma, n)
-    bad = np.abs(e) >= e_max
-    while np.any(bad):
-        e[bad] = rng.normal(0, sigma, bad.sum()) + 1j * rng.normal(0, sigma, bad.sum())
-        bad = np.abs(e) >= e_max
-    return e
-
-
-def make_catalogue(rng, n_patches, n_per_patch, m=(0.0, 0.0), c=(0.0, 0.0), clones=False,
-                   noise=(0.02, 0.3)):
-    """A synthetic measured catalogue with known bias.
-
-    Each patch has one shear of amplitude 0.02 and random angle. With `clones`, every
-    galaxy appears 4 times with its position angle rotated by 0, 45, 90, 135 degrees
-    (ε multiplied by i^k), sharing the shear: the paper's shape-noise cancellation.
-    ε̂ = (1 + m) ε_s + c + n, with n Gaussian of a per-object σ log-uniform in `noise`,
-    and the weight is the paper's 1 / (σ² + σ_ε²).
-    """
-    g_patch = G_AMPLITUDE * np.exp(1j * rng.uniform(0, 2 * np.pi, n_patches))
-    e_int = intrinsic_ellipticities(rng, n_patches * n_per_patch)
-    patch = np.repeat(np.arange(n_patches), n_per_patch)
-    clone_set = np.arange(len(e_int))
-    if clones:
-        e_int = (e_int[:, None] * 1j ** np.arange(4)).ravel()
-        patch, clone_set = np.repeat(patch, 4), np.repeat(clone_set, 4)
-    g = g_patch[patch]
-    e_sel = sheared_ellipticity(e_int, g)
-    sigma = np.exp(rng.uniform(np.log(noise[0]), np.log(noise[1]), len(g)))
-    e = ((1 + m[0]) * e_sel.real + c[0] + sigma * rng.normal(size=len(g))
-         + 1j * ((1 + m[1]) * e_sel.imag + c[1] + sigma * rng.normal(size=len(g))))
-    return dict(e=e, g=g, e_sel=e_sel, weight=1 / (sigma**2 + SIGMA_E**2), clone_set=clone_set,
-                patch=patch)
+from calibration_helpers import make_catalogue
 
 
 def pulls(result, m, c):
     return np.array([(result.m1 - m[0]) / result.m1_err, (result.m2 - m[1]) / result.m2_err,
                      (result.c1 - c[0]) / result.c1_err, (result.c2 - c[1]) / result.c2_err])
 
-
-# --- the App. E estimator ------------------------------------------------------------------
 
 def test_fit_line_matches_the_explicit_appendix_e_formulae():
     rng = np.random.default_rng(3)
@@ -180,8 +133,6 @@ def test_bad_inputs_name_the_argument():
     assert shear_bias(e_nan, g, w).n_objects == 9
 
 
-# --- measurement versus selection ----------------------------------------------------------
-
 def test_bias_split_separates_measurement_from_selection():
     rng = np.random.default_rng(17)
     m, c = (0.02, -0.01), (5e-4, 2e-4)
@@ -207,8 +158,6 @@ def test_bias_split_separates_measurement_from_selection():
     expected_c = np.array(c) + np.array(m) * [split.selection.c1, split.selection.c2]
     assert np.all(np.abs(pulls(split.measurement, expected_m, expected_c)) < 4)
 
-
-# --- binned bias ----------------------------------------------------------------------------
 
 def test_binned_bias_follows_an_injected_trend():
     rng = np.random.default_rng(23)
@@ -250,8 +199,6 @@ def test_binned_bias_leaves_empty_bins_undefined():
         binned_shear_bias(cat["e"], cat["g"], cat["weight"], x, bins=[1, 0])
 
 
-# --- PSF leakage ----------------------------------------------------------------------------
-
 def test_psf_leakage_recovers_an_injected_alpha():
     rng = np.random.default_rng(31)
     alpha, c0 = np.array([0.05, -0.03]), np.array([1e-4, -2e-4])
@@ -271,178 +218,3 @@ def test_psf_leakage_recovers_an_injected_alpha():
 
     exact = psf_leakage(c0 + alpha * e_psf, np.full((9, 2), 1e-4), e_psf)
     assert (exact.alpha1, exact.alpha2) == pytest.approx(tuple(alpha), rel=1e-10)
-
-
-# --- matching -------------------------------------------------------------------------------
-
-def true_positions(rng, n):
-    """Positions on a 5" grid with 1" random offsets: no two closer than 3", one field
-    straddling RA = 0 so the wrap-around is exercised."""
-    side = int(np.ceil(np.sqrt(n)))
-    iy, ix = np.divmod(np.arange(n), side)
-    dec = -30.0 + (iy * 5.0 + rng.uniform(-1, 1, n)) / 3600
-    ra = (-0.01 + (ix * 5.0 + rng.uniform(-1, 1, n)) / 3600 / np.cos(np.radians(dec))) % 360
-    return ra, dec
-
-
-def offset(ra, dec, distance_arcsec, angle):
-    dec_new = dec + distance_arcsec * np.sin(angle) / 3600
-    ra_new = ra + distance_arcsec * np.cos(angle) / 3600 / np.cos(np.radians(dec))
-    return ra_new % 360, dec_new
-
-
-def test_matching_recovers_a_shuffled_jittered_catalogue():
-    rng = np.random.default_rng(41)
-    ra_t, dec_t = true_positions(rng, 2000)
-    order = rng.permutation(2000)
-    jitter = rng.uniform(0, 0.25, 2000)
-    ra, dec = offset(ra_t[order], dec_t[order], jitter, rng.uniform(0, 2 * np.pi, 2000))
-    # Spurious detections 1" from a true object (a far-off false positive).
-    far_ra, far_dec = offset(ra_t[:50], dec_t[:50], 1.0, rng.uniform(0, 2 * np.pi, 50))
-    ra, dec = np.r_[ra, far_ra], np.r_[dec, far_dec]
-
-    match = match_catalogues(ra, dec, ra_t, dec_t)
-    assert np.array_equal(match.index[:2000], order)
-    assert np.allclose(match.separation[:2000], jitter, atol=1e-4)
-    assert np.all(match.index[2000:] == -1) and np.all(np.isnan(match.separation[2000:]))
-    assert match.matched.sum() == 2000
-    assert np.array_equal(match.true_index, order)
-    assert np.array_equal(match.measured_index, np.arange(2000))
-
-
-def test_matching_is_one_to_one_and_nearest_first():
-    ra_t, dec_t = np.array([10.0, 10.0]), np.array([0.0, 0.5 / 3600])  # 0.5" apart
-    # Detections at 0.19", 0.05" and 0.22" from the first true object; the last is also
-    # 0.28" from the second, the first 0.31" from it (out of reach).
-    ra = np.array([10.0, 10.0, 10.0])
-    dec = np.array([0.19, 0.05, 0.22]) / 3600
-    match = match_catalogues(ra, dec, ra_t, dec_t)
-    # The 0.05" detection takes object 0, so the 0.19" one is left unmatched and the 0.22"
-    # one falls back to its second-nearest candidate.
-    assert list(match.index) == [-1, 0, 1]
-    assert match.separation[1] == pytest.approx(0.05, abs=1e-6)
-    assert match.separation[2] == pytest.approx(0.28, abs=1e-6)
-    assert len(set(match.true_index)) == len(match.true_index)
-    with pytest.raises(InvalidArgumentError, match="dec"):
-        match_catalogues(ra, np.r_[dec[:2], 91.0], ra_t, dec_t)
-
-
-# --- star/galaxy separation -----------------------------------------------------------------
-
-def test_star_galaxy_metrics_on_a_hand_made_catalogue():
-    # Galaxies: 4 above 0.15" and one below (a false negative); stars: 3 below and one above
-    # (a false positive).
-    size = [0.3, 0.5, 0.2, 0.16, 0.1, 0.05, 0.1, 0.01, 0.2]
-    is_star = [False, False, False, False, False, True, True, True, True]
-    metrics = star_galaxy_metrics(size, is_star)
-    assert (metrics.n_g, metrics.n_not_s, metrics.n_s, metrics.n_not_g) == (4, 1, 3, 1)
-    assert metrics.tpr == pytest.approx(0.8)
-    assert metrics.fpr == pytest.approx(0.25)
-    assert metrics.purity == pytest.approx(0.8)
-    assert metrics.star_fraction == pytest.approx(3 / 7)
-    # The paper's worked example: TPR 93.3%, FPR 4.6%, star fraction 6.6% give p(g|+) 99.7%.
-    p_s = 0.066
-    p_g_plus = 0.933 * (1 - p_s) / (0.933 * (1 - p_s) + 0.046 * p_s)
-    assert p_g_plus == pytest.approx(0.997, abs=5e-4)
-    assert metrics.p_galaxy_given_positive == pytest.approx(
-        0.8 * (4 / 7) / (0.8 * (4 / 7) + 0.25 * (3 / 7)))
-    assert star_galaxy_metrics(size, is_star, threshold=0.6).tpr == 0.0
-
-
-def test_roc_curve_is_monotonic_and_spans_the_unit_square():
-    rng = np.random.default_rng(8)
-    is_star = rng.uniform(size=3000) < 0.1
-    size = np.where(is_star, rng.normal(0.08, 0.04, 3000), rng.lognormal(np.log(0.3), 0.5, 3000))
-    roc = roc_curve(size, is_star)
-    assert np.all(np.diff(roc.thresholds) > 0)
-    assert np.all(np.diff(roc.tpr) <= 0) and np.all(np.diff(roc.fpr) <= 0)
-    assert (roc.tpr[0], roc.fpr[0]) == (1.0, 1.0)
-    assert (roc.tpr[-1], roc.fpr[-1]) == (0.0, 0.0)
-    assert 0.9 < roc.auc <= 1.0
-    at = roc_curve(size, is_star, thresholds=[0.15])
-    metrics = star_galaxy_metrics(size, is_star, 0.15)
-    assert (at.tpr[0], at.fpr[0]) == pytest.approx((metrics.tpr, metrics.fpr))
-    # Hand-made: P(galaxy size > star size), ties counting one half, is 17/20.
-    small = roc_curve([0.3, 0.5, 0.2, 0.16, 0.1, 0.05, 0.1, 0.01, 0.2], [0] * 5 + [1] * 4)
-    assert small.auc == pytest.approx(17 / 20)
-
-
-# --- plots ----------------------------------------------------------------------------------
-
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
-
-
-def assert_png(path):
-    assert path.stat().st_size > 5000  # an empty canvas is ~2 kB
-    assert path.read_bytes()[:8] == PNG_SIGNATURE
-
-
-@pytest.fixture(scope="module")
-def catalogue():
-    rng = np.random.default_rng(99)
-    cat = make_catalogue(rng, 600, 10, m=(-4e-3, -3e-3), c=(-2e-4, 1e-5), clones=True,
-                         noise=(0.005, 0.05))
-    cat["magnitude"] = np.repeat(rng.uniform(20, 24.5, len(cat["e"]) // 4), 4)
-    return cat
-
-
-def test_plot_mc_plane(tmp_path, catalogue):
-    from matplotlib.figure import Figure
-
-    from lensmc import plots
-
-    split = bias_split(catalogue["e"], catalogue["e_sel"], catalogue["g"], catalogue["weight"],
-                       groups=catalogue["clone_set"])
-    path = tmp_path / "mc.png"
-    figure = plots.plot_mc_plane({"measurement": split.measurement, "selection": split.selection},
-                                 path)
-    assert isinstance(figure, Figure)
-    assert_png(path)
-
-
-def test_plot_bias_binned(tmp_path, catalogue):
-    from lensmc import plots
-
-    table = binned_shear_bias(catalogue["e"], catalogue["g"], catalogue["weight"],
-                              catalogue["magnitude"], e_sel=catalogue["e_sel"],
-                              groups=catalogue["clone_set"])
-    for part in ("", "_meas"):
-        path = tmp_path / f"binned{part}.png"
-        plots.plot_bias_binned(table, path, part=part)
-        assert_png(path)
-    with pytest.raises(InvalidArgumentError, match="part"):
-        plots.plot_bias_binned(table, tmp_path / "x.png", part="meas")
-
-
-def test_plot_residuals(tmp_path):
-    from lensmc import plots
-
-    rng = np.random.default_rng(4)
-    y, x = np.mgrid[:48, :48] - 23.5
-    model = np.stack([100 * np.exp(-(x**2 + (y * s) ** 2) / 20) for s in (1.0, 1.5)])
-    weight = np.ones_like(model)
-    weight[1, :5] = 0  # a masked strip
-    data = model + rng.normal(size=model.shape)
-    path = tmp_path / "residuals.png"
-    plots.plot_residuals(data, model, weight, path, titles=["one", "two"])
-    assert_png(path)
-
-
-def test_plot_chi2_histogram(tmp_path):
-    from lensmc import plots
-
-    rng = np.random.default_rng(6)
-    dof = 2000
-    chi2_nu = np.r_[rng.chisquare(dof, 5000) / dof, 3.0, np.nan]
-    path = tmp_path / "chi2.png"
-    plots.plot_chi2_histogram(chi2_nu, path, dof=dof)
-    assert_png(path)
-
-
-def test_plot_ellipticity_scatter(tmp_path, catalogue):
-    from lensmc import plots
-
-    path = tmp_path / "scatter.png"
-    plots.plot_ellipticity_scatter(catalogue["e_sel"], catalogue["e"], path,
-                                   weight=catalogue["weight"])
-    assert_png(path)
