@@ -8,6 +8,7 @@ MAP) and returns one dict of estimates and diagnostics per object.
 """
 
 import copy
+from typing import Any, List, Optional, Sequence
 
 import numpy as np
 
@@ -120,7 +121,8 @@ def measure_group(exposures, ids, bank, config=None):
     return _core.measure_group(likelihood, ids, config)
 
 
-def model_images(exposures, params, fluxes, bank, prior=None) -> list:
+def model_images(exposures: Sequence["Exposure"], params: Any, fluxes: Any, bank: TemplateBank,
+                 prior: Optional[Any] = None) -> List[np.ndarray]:
     """The model of a group in each of its stamps, exactly as the likelihood fits it.
 
     Parameters
