@@ -7,7 +7,9 @@
 ///
 /// To add an output field: add the member to ObjectMeasurement and an entry to
 /// kMeasurementRecord here, and compute it where the measurement is made. Nothing else
-/// lists the fields.
+/// lists the fields: the result dict, the catalogue column, its row value and the empty-row
+/// value all follow from the entry. (Only a structured, array-valued field also needs its
+/// conversion written in the binding's measurement_to_dict; a test catches a missing one.)
 
 #include <Eigen/Core>
 
