@@ -5,6 +5,8 @@ find_package(pybind11 CONFIG REQUIRED)
 pybind11_add_module(_core MODULE
   module.cpp
   bind_errors.cpp
+  bind_parameters.cpp
+  bind_config.cpp
   bind_template_bank.cpp
   bind_psf_convolver.cpp
   bind_galaxy_renderer.cpp

@@ -25,15 +25,6 @@ std::vector<double> copy_stamp(const Image& image, int n, const char* name) {
 }  // namespace
 
 void bind_likelihood(py::module_& m) {
-  py::class_<Prior>(m, "Prior")
-      .def(py::init<>())
-      .def_readwrite("e_max", &Prior::e_max)
-      .def_readwrite("re_min", &Prior::re_min)
-      .def_readwrite("re_max", &Prior::re_max)
-      .def_readwrite("offset_max", &Prior::offset_max)
-      .def_readwrite("flux_min", &Prior::flux_min)
-      .def("validate", &Prior::validate);
-
   py::class_<ExposureStamp>(m, "ExposureStamp")
       .def(py::init([](const Image& data, const Image& weight,
                        std::shared_ptr<const PSFConvolver> convolver, const Jacobian& jacobian,

@@ -6,6 +6,8 @@
 namespace lensmc::python {
 
 void bind_errors(pybind11::module_& m);
+void bind_parameters(pybind11::module_& m);
+void bind_config(pybind11::module_& m);
 void bind_template_bank(pybind11::module_& m);
 void bind_psf_convolver(pybind11::module_& m);
 void bind_galaxy_renderer(pybind11::module_& m);

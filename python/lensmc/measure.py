@@ -14,7 +14,8 @@ from ._arrays import as_image, as_jacobian
 from .errors import InvalidArgumentError
 from .rendering import PSFConvolver, TemplateBank
 
-__all__ = ["Exposure", "MeasureConfig", "MEASUREMENT_FLAGS", "FLAGS_VERSION", "measure_group"]
+__all__ = ["Exposure", "MeasureConfig", "MEASUREMENT_FLAGS", "FLAGS_VERSION", "PARAMETER_NAMES",
+           "measure_group"]
 
 #: The configuration of a measurement (prior, optimiser, sampler, weights, seed), with the
 #: paper's defaults; nested fields as ``config.sampler.burn_in``.
@@ -23,6 +24,9 @@ MeasureConfig = _core.MeasureConfig
 MEASUREMENT_FLAGS = dict(_core.MEASUREMENT_FLAGS)
 #: Version of the flag definitions.
 FLAGS_VERSION = _core.FLAGS_VERSION
+#: Names of one object's parameters in layout order (the columns of MAP records and chains:
+#: single-object chains have the first five, joint ones all seven).
+PARAMETER_NAMES = tuple(_core.PARAMETER_NAMES)
 
 
 class Exposure:

@@ -58,6 +58,35 @@ struct MeasureConfig {
   /// Run seed; each group's random stream comes from (seed, first object id).
   std::uint64_t seed = 0;
 
+  /// The schema of this struct: calls visit(name, member pointer, docstring) for every
+  /// field, in declaration order. The Python bindings, serialisation (config_to_dict) and the
+  /// completeness test (test_config_schema) all go through it, so a new field must be listed
+  /// here as well.
+  template <class Visitor>
+  static void for_each_field(Visitor&& visit) {
+    using C = MeasureConfig;
+    visit("prior", &C::prior, "The flat prior's bounds (a Prior).");
+    visit("optimiser", &C::optimiser, "The pre-optimisation settings (an OptimiserConfig).");
+    visit("sampler", &C::sampler, "The MCMC settings (a SamplerConfig).");
+    visit("map_only", &C::map_only, "Skip the MCMC: report the optimum (MAP) as the estimate, "
+          "with its Laplace covariance.");
+    visit("initial_re", &C::initial_re, "Start of the pre-optimisation: a circular galaxy of "
+          "this r_e (arcsec) at the nominal position.");
+    visit("shape_noise", &C::shape_noise, "sigma_e of the shear weight 1 / (C_e + sigma_e^2).");
+    visit("star_size_cut", &C::star_size_cut,
+          "Star/galaxy separation: the weight is 0 unless r_e exceeds this (arcsec).");
+    visit("kids_e_max", &C::kids_e_max, "e_max of the KiDS (lensfit) weight variant.");
+    visit("ftest_alpha", &C::ftest_alpha,
+          "F-test significance: BAD_FIT when the p-value is below it.");
+    visit("min_acceptance", &C::min_acceptance,
+          "LOW_ACCEPTANCE below this kept-phase acceptance rate.");
+    visit("resolve_bulge_mode", &C::resolve_bulge_mode, "Look for the bulge-only mode that "
+          "mimics a smaller disc and prefer the disc (single objects, n_b = 1 bulge).");
+    visit("keep_chain", &C::keep_chain, "Keep the MCMC chain in the result.");
+    visit("seed", &C::seed, "Run seed; each group's random stream comes from (seed, first "
+          "object id).");
+  }
+
   /// Throw InvalidArgument naming the first field out of range.
   void validate() const;
 };

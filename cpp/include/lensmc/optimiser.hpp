@@ -24,6 +24,23 @@ struct OptimiserConfig {
   /// many dimensions (joint fits have 7 per object) and stop short of the maximum.
   int simplex_restarts = 3;
 
+  /// The schema of this struct: calls visit(name, member pointer, docstring) for every
+  /// field, in declaration order. The Python bindings, serialisation (config_to_dict) and the
+  /// completeness test (test_config_schema) all go through it, so a new field must be listed
+  /// here as well.
+  template <class Visitor>
+  static void for_each_field(Visitor&& visit) {
+    visit("powell_evaluations", &OptimiserConfig::powell_evaluations,
+          "Evaluations allowed to the Powell stage (per object); 0 skips it.");
+    visit("simplex_evaluations", &OptimiserConfig::simplex_evaluations,
+          "Evaluations allowed to the simplex stage (per object); 0 skips it.");
+    visit("tolerance", &OptimiserConfig::tolerance,
+          "The simplex stops when a step changes ln L by less than this (absolute).");
+    visit("simplex_restarts", &OptimiserConfig::simplex_restarts,
+          "Restarts of the simplex from its best point while a run still improves ln L by "
+          "more than 10 x tolerance.");
+  }
+
   /// Throw InvalidArgument naming the first field that is out of range.
   void validate() const;
 };

@@ -130,6 +130,52 @@ struct SamplerConfig {
   /// always computed).
   bool keep_chain = false;
 
+  /// The schema of this struct: calls visit(name, member pointer, docstring) for every
+  /// field, in declaration order. The Python bindings, serialisation (config_to_dict) and the
+  /// completeness test (test_config_schema) all go through it, so a new field must be listed
+  /// here as well.
+  template <class Visitor>
+  static void for_each_field(Visitor&& visit) {
+    using C = SamplerConfig;
+    visit("kind", &C::kind, "The algorithm: tempered_metropolis (the paper's), "
+          "affine_ensemble or parallel_tempering.");
+    visit("burn_in", &C::burn_in, "Burn-in steps, discarded.");
+    visit("samples", &C::samples, "Kept samples after burn-in, at temperature 1 (at least 2).");
+    visit("heat", &C::heat, "Heat factor f_heat of the burn-in temperature "
+          "T_t = 10^(f_heat (1 - t / t_cool)); 0 switches tempering off.");
+    visit("cool_steps", &C::cool_steps,
+          "Step t_cool at which the burn-in temperature reaches 1; at most burn_in.");
+    visit("restart_after_cooling", &C::restart_after_cooling,
+          "At t_cool, move the chain to the best point seen so far.");
+    visit("adapt_every", &C::adapt_every,
+          "Re-estimate the proposal covariance after every this many burn-in steps (>= 2).");
+    visit("initial_scale", &C::initial_scale,
+          "Standard deviation of the initial diagonal Gaussian proposal, every parameter.");
+    visit("initial_scales", &C::initial_scales, "If not empty, per-parameter initial proposal "
+          "standard deviations (one per parameter), used instead of initial_scale.");
+    visit("initial_covariance", &C::initial_covariance, "If not empty, the initial proposal "
+          "covariance (symmetric positive definite, one row per parameter).");
+    visit("initial_covariance_weight", &C::initial_covariance_weight,
+          "Weight of initial_covariance in each re-estimated proposal covariance; 1 keeps the "
+          "initial proposal throughout.");
+    visit("proposal_scale", &C::proposal_scale,
+          "The re-estimated covariance is multiplied by proposal_scale^2 / (parameters).");
+    visit("min_scale_fraction", &C::min_scale_fraction, "Floor on each parameter's proposal "
+          "standard deviation, as a fraction of its initial one.");
+    visit("ensemble_walkers", &C::ensemble_walkers,
+          "affine_ensemble: number of walkers; 0 means 2 x parameters + 2.");
+    visit("ensemble_stretch", &C::ensemble_stretch,
+          "affine_ensemble: stretch-move scale a > 1.");
+    visit("pt_temperatures", &C::pt_temperatures,
+          "parallel_tempering: rungs of the temperature ladder, the first at T = 1.");
+    visit("pt_ladder_ratio", &C::pt_ladder_ratio,
+          "parallel_tempering: ratio of neighbouring temperatures of the geometric ladder.");
+    visit("pt_swap_interval", &C::pt_swap_interval,
+          "parallel_tempering: attempt swaps of neighbouring rungs every this many sweeps.");
+    visit("keep_chain", &C::keep_chain,
+          "Return the kept chain and its log-likelihoods (statistics are always computed).");
+  }
+
   /// Throw InvalidArgument naming the first field that is out of range. (Sizes that depend
   /// on the target, such as initial_scales, are checked by run().)
   void validate() const;

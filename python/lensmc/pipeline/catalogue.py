@@ -18,7 +18,7 @@ from astropy.table import Table
 
 from .. import __version__
 from ..errors import InvalidArgumentError
-from ..measure import FLAGS_VERSION, MEASUREMENT_FLAGS
+from ..measure import FLAGS_VERSION, MEASUREMENT_FLAGS, PARAMETER_NAMES
 
 __all__ = ["PIPELINE_FLAGS", "PIPELINE_FLAGS_VERSION", "ALL_FLAGS", "COLUMNS", "CHAIN_COLUMNS",
            "empty_row", "build_table", "build_chain_table", "write_catalogue",
@@ -142,8 +142,8 @@ def build_chain_table(chains, object_ids):
         if chain.size == 0:
             continue
         steps = len(chain)
-        full = np.full((steps, 7), np.nan)
-        full[:, :chain.shape[1]] = chain[:, :7]
+        full = np.full((steps, len(PARAMETER_NAMES)), np.nan)
+        full[:, :chain.shape[1]] = chain[:, :len(PARAMETER_NAMES)]
         blocks["OBJECT_ID"].append(np.full(steps, int(object_id), dtype=np.int64))
         blocks["STEP"].append(np.arange(steps, dtype=np.int32))
         for k, (name, *_) in enumerate(CHAIN_COLUMNS[2:]):

@@ -30,7 +30,7 @@ import numpy as np
 import sep
 from tqdm import tqdm
 
-from .. import _core
+from ..config import config_from_dict, config_to_dict
 from ..errors import InvalidArgumentError
 from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
 from ..rendering import PSFConvolver, TemplateBank
@@ -103,40 +103,9 @@ class PipelineConfig:
             raise InvalidArgumentError("pixel_scale: must be positive (or None)")
 
 
-_CONFIG_PARTS = ("prior", "optimiser", "sampler")
-
-
-def _public_fields(obj):
-    return [n for n in dir(obj) if not n.startswith("_") and not callable(getattr(obj, n))]
-
-
-def measure_config_to_dict(config):
-    """A MeasureConfig as nested dicts of plain values (for headers and fingerprints)."""
-    out = {}
-    for name in _public_fields(config):
-        value = getattr(config, name)
-        if name in _CONFIG_PARTS:
-            value = {k: getattr(value, k) for k in _public_fields(value)}
-            value = {k: (v.name if isinstance(v, _core.SamplerKind) else v)
-                     for k, v in value.items()}
-        out[name] = value
-    return out
-
-
-def measure_config_from_dict(values):
-    """The inverse of :func:`measure_config_to_dict` (also a way to copy a MeasureConfig)."""
-    config = MeasureConfig()
-    for name, value in values.items():
-        if name in _CONFIG_PARTS:
-            part = getattr(config, name)
-            for key, item in value.items():
-                if key == "kind" and isinstance(item, str):
-                    item = _core.SamplerKind.__members__[item]
-                setattr(part, key, item)
-            setattr(config, name, part)
-        else:
-            setattr(config, name, value)
-    return config
+# The schema-driven serialisation, under the names this module has always exported.
+measure_config_to_dict = config_to_dict
+measure_config_from_dict = config_from_dict
 
 
 # Per-process state: set before the workers fork, so they share the inputs copy-on-write.
