@@ -119,7 +119,12 @@ F load(py::handle value, const std::string& field) {
     const py::object type = type_of<F>();
     if (PyUnicode_Check(value.ptr())) {
       const py::dict members = type.attr("__members__");
-      if (!members.contains(value)) reject(field, "unknown name", value);
+      if (!members.contains(value)) {
+        std::string names;
+        for (auto item : members)
+          names += (names.empty() ? "" : ", ") + py::str(item.first).cast<std::string>();
+        reject(field, "must be one of " + names, value);
+      }
       return members[value].template cast<F>();
     }
     if (!py::isinstance(value, type)) reject(field, "must be a " + kind_of<F>(), value);
