@@ -18,8 +18,8 @@ from .errors import InvalidArgumentError
 from .rendering import PSFConvolver, TemplateBank
 
 __all__ = ["Exposure", "MeasureConfig", "SamplerKind", "MEASUREMENT_FLAGS", "FLAGS_VERSION",
-           "PIPELINE_FLAGS_VERSION", "FLAG_TABLE", "MEASUREMENT_RECORD", "empty_measurement",
-           "measure_group", "model_images"]
+           "PIPELINE_FLAGS_VERSION", "FLAG_TABLE", "MEASUREMENT_RECORD", "PARAMETER_NAMES",
+           "empty_measurement", "measure_group", "model_images"]
 
 #: The configuration of a measurement (prior, optimiser, sampler, weights, seed), with the
 #: paper's defaults; nested fields as ``config.sampler.burn_in``.
@@ -38,6 +38,9 @@ MEASUREMENT_FLAGS = {flag["name"]: flag["bit"] for flag in FLAG_TABLE if flag["o
 FLAGS_VERSION: int = _core.FLAGS_VERSION
 #: Version of the pipeline's flag definitions.
 PIPELINE_FLAGS_VERSION: int = _core.PIPELINE_FLAGS_VERSION
+#: Names of one object's parameters in layout order (the columns of MAP records and chains:
+#: single-object chains have the first five, joint ones all seven).
+PARAMETER_NAMES = tuple(_core.PARAMETER_NAMES)
 
 
 def empty_measurement() -> dict:

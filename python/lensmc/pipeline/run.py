@@ -23,8 +23,9 @@ from typing import Any, Optional, Sequence, Tuple, Union
 import numpy as np
 from astropy.table import Table
 
+from ..config import config_from_dict, config_to_dict
 from ..errors import InvalidArgumentError
-from ..measure import MeasureConfig, SamplerKind
+from ..measure import MeasureConfig
 from ..rendering import TemplateBank
 from .catalogue import build_chain_table, build_table
 from .checkpoint import Checkpoint, fingerprint
@@ -92,40 +93,9 @@ class PipelineConfig:
             raise InvalidArgumentError("pixel_scale: must be positive (or None)")
 
 
-_CONFIG_PARTS = ("prior", "optimiser", "sampler")
-
-
-def _public_fields(obj):
-    return [n for n in dir(obj) if not n.startswith("_") and not callable(getattr(obj, n))]
-
-
-def measure_config_to_dict(config):
-    """A MeasureConfig as nested dicts of plain values (for headers and fingerprints)."""
-    out = {}
-    for name in _public_fields(config):
-        value = getattr(config, name)
-        if name in _CONFIG_PARTS:
-            value = {k: getattr(value, k) for k in _public_fields(value)}
-            value = {k: (v.name if isinstance(v, SamplerKind) else v)
-                     for k, v in value.items()}
-        out[name] = value
-    return out
-
-
-def measure_config_from_dict(values):
-    """The inverse of :func:`measure_config_to_dict` (also a way to copy a MeasureConfig)."""
-    config = MeasureConfig()
-    for name, value in values.items():
-        if name in _CONFIG_PARTS:
-            part = getattr(config, name)
-            for key, item in value.items():
-                if key == "kind" and isinstance(item, str):
-                    item = SamplerKind.__members__[item]
-                setattr(part, key, item)
-            setattr(config, name, part)
-        else:
-            setattr(config, name, value)
-    return config
+# The schema-driven serialisation, under the names this module has always exported.
+measure_config_to_dict = config_to_dict
+measure_config_from_dict = config_from_dict
 
 
 def _positive_integer(value, name):
