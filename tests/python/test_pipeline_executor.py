@@ -31,9 +31,9 @@ def fast():
     return config
 
 
-@pytest.fixture(scope="module")
-def field(tmp_path_factory):
-    """5 galaxies on a grid, 2 sub-pixel-dithered exposures, read back from FITS files."""
+def tiny_field(directory):
+    """5 galaxies on a grid, 2 sub-pixel-dithered exposures, read back from FITS files:
+    (exposures, psfs, catalogue, (first image file, first PSF file))."""
     config = SimulationConfig()
     config.layout.kind = "grid"
     config.layout.n_galaxies = 5
@@ -42,11 +42,16 @@ def field(tmp_path_factory):
     config.instrument.dither = "subpixel"
     config.shear.n_clones = 1
     config.population.galaxy_magnitudes = (20.5, 22.0)
-    result = simulate_field(config, tmp_path_factory.mktemp("executor_field"), seed=5)
+    result = simulate_field(config, directory, seed=5)
     exposures = [load_exposure(f.image) for f in result.exposures]
     psfs = [load_psf(f.psf) for f in result.exposures]
     files = (result.exposures[0].image, result.exposures[0].psf)
     return exposures, psfs, result.truth["OBJECT_ID", "RA", "DEC"], files
+
+
+@pytest.fixture(scope="module")
+def field(tmp_path_factory):
+    return tiny_field(tmp_path_factory.mktemp("executor_field"))
 
 
 @pytest.fixture(scope="module")

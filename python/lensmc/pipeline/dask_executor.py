@@ -4,7 +4,9 @@ The run's inputs travel once per worker, inside a worker plugin that builds the 
 context in its ``setup`` (also on workers that join late or replace a lost one). The
 plugin is registered under a name keyed by the run's fingerprint, tasks look it up on
 their worker, and it is removed when the run ends. A batch lost with its worker is rerun
-by the scheduler; its rows are recorded once, when it first completes.
+by the scheduler; its rows are recorded once, when it first completes. A batch that raises
+(the group function itself never does; a worker can still fail, e.g. out of memory) is
+retried, and if it fails again its objects come back flagged MEASUREMENT_ERROR.
 """
 
 from __future__ import annotations
@@ -15,10 +17,13 @@ from typing import Any, Iterator, List, Optional, Sequence
 from distributed import WorkerPlugin, as_completed, get_worker
 
 from .executor import RunInputs, batches, measure_batch
-from .group_measurement import GroupResult, WorkerContext
+from .group_measurement import GroupResult, WorkerContext, failed_result
 from .tasks import GroupTask
 
 __all__ = ["DaskExecutor"]
+
+#: Times a failed batch is run again before its objects are flagged.
+RETRIES = 2
 
 log = logging.getLogger(__name__)
 
@@ -67,10 +72,21 @@ class DaskExecutor:
         """Yield each task's result as its batch finishes."""
         plugin = _ContextPlugin(self.inputs)
         self.client.register_plugin(plugin, name=plugin.name)
-        futures = [self.client.submit(_dask_batch, plugin.name, batch, pure=False)
-                   for batch in batches(tasks, self.workers)]
+        futures, submitted = [], {}
+        for batch in batches(tasks, self.workers):
+            future = self.client.submit(_dask_batch, plugin.name, batch, pure=False,
+                                        retries=RETRIES)
+            futures.append(future)
+            submitted[future.key] = batch
         try:
             for future in as_completed(futures, loop=self.client.loop):
+                if future.status == "error":
+                    log.error("tasks %s failed on the cluster (%s); their objects are "
+                              "flagged", [t.task_id for t in submitted[future.key]],
+                              future.exception())
+                    for task in submitted[future.key]:
+                        yield failed_result(self.inputs.catalogue, task)
+                    continue
                 yield from future.result()
         finally:
             self.client.cancel(futures)

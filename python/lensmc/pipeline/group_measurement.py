@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
 
@@ -34,7 +34,7 @@ from .stamp_sizing import choose_stamp, psf_radii
 from .stamps import cut_stamp
 from .tasks import GroupTask
 
-__all__ = ["WorkerContext", "GroupResult", "measure_group_task", "engine_id"]
+__all__ = ["WorkerContext", "GroupResult", "measure_group_task", "failed_result", "engine_id"]
 
 log = logging.getLogger(__name__)
 
@@ -170,6 +170,14 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
                                jacobian, positions))
         unmasked.append(stamp.unmasked_fraction)
     return stamps, unmasked, covered, n
+
+
+def failed_result(catalogue: Mapping[str, np.ndarray], task: GroupTask) -> GroupResult:
+    """The result of a task whose worker failed: its rows, flagged MEASUREMENT_ERROR."""
+    rows = [empty_row(int(catalogue["id"][i]), task.group_id, task.group_size)
+            for i in task.members]
+    flag_rows(rows, PIPELINE_FLAGS["MEASUREMENT_ERROR"] | task.flags)
+    return GroupResult(task.task_id, rows, {})
 
 
 def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
