@@ -100,8 +100,18 @@ def test_reference_run_measures_every_object(reference, field):
     assert np.all(np.isfinite(reference["G1"])) and np.all(reference["LIKELIHOOD_CALLS"] > 0)
 
 
-def test_spawned_process_pool_gives_identical_rows(field, bank, reference):
+def test_spawned_process_pool_gives_identical_rows(field, bank, reference, monkeypatch):
+    # "spawn", the start method of every platform (the default is the forkserver where
+    # there is one; the resume test below runs on it).
+    monkeypatch.setattr("lensmc.pipeline.executor.START_METHOD", "spawn")
     assert_identical(reference, run(field, bank, workers=2))
+
+
+def test_fork_is_refused_as_a_start_method(field):
+    from lensmc.pipeline.executor import ProcessPoolExecutor
+
+    with pytest.raises(InvalidArgumentError, match="start_method"):
+        ProcessPoolExecutor(None, 2, start_method="fork")
 
 
 def test_local_cluster_gives_identical_rows_and_cleans_up(field, bank, reference, client):
@@ -206,7 +216,7 @@ def test_unreachable_scheduler_is_a_clear_error_within_30_s(field, tmp_path, cap
     address = f"tcp://127.0.0.1:{_free_port()}"
     start = time.perf_counter()
     with pytest.raises(InvalidArgumentError, match="scheduler: cannot reach"):
-        connect(address, timeout=2)
+        connect(address, timeout=1)
     assert time.perf_counter() - start < 10
     # The command line: exit status 2, a message naming the option, in under 30 s.
     image, psf = field[3]

@@ -4,8 +4,8 @@
 A worker gets the run once, as a :class:`RunInputs` (exposures, PSFs, catalogue columns,
 settings as plain values, the template bank's parameters: all picklable), and builds its
 :class:`~.group_measurement.WorkerContext` from it; tasks then carry only catalogue row
-numbers. Nothing relies on fork: the local pool starts its workers with "spawn", and a
-Dask worker may run on another machine.
+numbers. Nothing relies on fork: the local pool starts its workers from a clean interpreter
+("forkserver" or "spawn"), and a Dask worker may run on another machine.
 
 - :class:`InProcessExecutor`: the caller's process, with the caller's objects.
 - :class:`ThreadExecutor`: ``threads`` threads of the caller's process, sharing its context.
@@ -44,6 +44,13 @@ log = logging.getLogger(__name__)
 
 #: Seconds to wait for a scheduler before giving up.
 CONNECT_TIMEOUT = 10.0
+#: How the local pool starts its workers. Both start from a clean interpreter and get the
+#: run only from the initializer's argument; "forkserver" forks them from a server process
+#: that has imported lensmc once, so a pool starts in a fraction of a second after the
+#: first (about 0.2 s against 3-10 s with "spawn", which is the fallback where there is no
+#: forkserver).
+START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() \
+    else "spawn"
 
 
 def bank_parameters(bank: TemplateBank) -> Dict[str, float]:
@@ -155,18 +162,36 @@ def _pool_batch(key: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
 
 
 class ProcessPoolExecutor:
-    """Run the tasks on `workers` local processes, started with "spawn".
+    """Run the tasks on `workers` local processes, started from a clean interpreter.
 
     The inputs are pickled once per worker (as the initializer's argument), not per task.
+
+    Parameters
+    ----------
+    inputs : RunInputs
+    workers : int
+    start_method : {"spawn", "forkserver"}, optional
+        Default :data:`START_METHOD`. ("fork" is refused: the workers must not depend on
+        what the parent process holds.)
     """
 
-    def __init__(self, inputs: RunInputs, workers: int) -> None:
+    def __init__(self, inputs: RunInputs, workers: int,
+                 start_method: Optional[str] = None) -> None:
+        start_method = start_method or START_METHOD
+        if start_method not in ("spawn", "forkserver"):
+            raise InvalidArgumentError(f"start_method: must be 'spawn' or 'forkserver', "
+                                       f"got {start_method!r}")
         self.inputs = inputs
         self.workers = workers
+        self.start_method = start_method
 
     def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
         """Yield each task's result as its batch finishes."""
-        context = multiprocessing.get_context("spawn")
+        context = multiprocessing.get_context(self.start_method)
+        if self.start_method == "forkserver":
+            # Imported once by the server, not by every worker (only the first server
+            # start of the process reads this).
+            context.set_forkserver_preload(["lensmc.pipeline.executor"])
         with concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=context, initializer=_start_pool_worker,
                 initargs=(self.inputs,)) as pool:

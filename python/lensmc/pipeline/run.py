@@ -217,7 +217,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     measure_config : MeasureConfig, optional
     config : PipelineConfig, optional
     workers : int
-        Local processes (started with "spawn"); results do not depend on it.
+        Local processes (started from a clean interpreter, never forked from this one:
+        see :data:`~.executor.START_METHOD`); results do not depend on it.
     bank : TemplateBank, optional
         Used as is in this process; other processes rebuild it from its configuration.
     checkpoint : path, optional
