@@ -1,9 +1,14 @@
 """Measuring catalogues on survey exposures (paper Sect. 2.4).
 
 Inputs (:mod:`.inputs`: exposures, PSFs, catalogues, WCS adapters), detection with SEP
-(:mod:`.detection`), local WCS (:mod:`.local_wcs`), stamps with masks, background and noise
-(:mod:`.stamps`), friend-of-friend groups (:mod:`.grouping`), the parallel, resumable run
-(:mod:`.run`) and the output catalogue (:mod:`.catalogue`).
+(:mod:`.detection`), local WCS (:mod:`.local_wcs`), stamp sizes (:mod:`.stamp_sizing`),
+stamps with masks, background and noise (:mod:`.stamps`), friend-of-friend groups
+(:mod:`.grouping`) and the tasks made of them (:mod:`.tasks`), the measurement of one group
+from an explicit worker context (:mod:`.group_measurement`), rows (:mod:`.rows`),
+checkpoints (:mod:`.checkpoint`), the executors (:mod:`.executor`: in-process, threads,
+local processes; :mod:`.dask_executor`: a Dask cluster), progress and the run summary
+(:mod:`.progress`), the run itself (:mod:`.run`) and the output catalogue
+(:mod:`.catalogue`).
 
 Examples
 --------

@@ -27,7 +27,7 @@ import inspect
 import logging
 import multiprocessing
 from dataclasses import dataclass
-from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -36,6 +36,9 @@ from ..rendering import TemplateBank
 from .group_measurement import GroupResult, WorkerContext, measure_group_task
 from .inputs import ExposureInput, PSFInput
 from .tasks import GroupTask
+
+if TYPE_CHECKING:  # run.py imports this module
+    from .run import PipelineConfig
 
 __all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ThreadExecutor",
            "ProcessPoolExecutor", "connect"]
@@ -82,7 +85,7 @@ class RunInputs:
     exposures: List[ExposureInput]
     psfs: List[PSFInput]
     catalogue: Mapping[str, np.ndarray]
-    config: Any
+    config: "PipelineConfig"
     measure_config: Dict[str, Any]
     bank: Dict[str, float]
     zero_point: float

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Mapping, Sequence, Tuple
+from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from .rows import fill_row, finish_row, flag_rows
 from .stamp_sizing import choose_stamp, psf_radii
 from .stamps import cut_stamp
 from .tasks import GroupTask
+
+if TYPE_CHECKING:  # run.py imports this module
+    from .run import PipelineConfig
 
 __all__ = ["WorkerContext", "GroupResult", "measure_group_task", "failed_result", "engine_id"]
 
@@ -69,7 +72,7 @@ class WorkerContext:
     exposures: List[ExposureInput]
     psfs: List[PSFInput]
     catalogue: Mapping[str, np.ndarray]
-    config: Any
+    config: "PipelineConfig"
     measure_config: MeasureConfig
     bank: TemplateBank
     zero_point: float
