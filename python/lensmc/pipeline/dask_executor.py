@@ -70,6 +70,8 @@ class DaskExecutor:
 
     def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
         """Yield each task's result as its batch finishes."""
+        if not tasks:  # all resumed: do not send the inputs for nothing
+            return
         plugin = _ContextPlugin(self.inputs)
         self.client.register_plugin(plugin, name=plugin.name)
         futures, submitted = [], {}
