@@ -108,10 +108,10 @@ def test_spawned_process_pool_gives_identical_rows(field, bank, reference, monke
 
 
 def test_fork_is_refused_as_a_start_method(field):
-    from lensmc.pipeline.executor import ProcessPoolExecutor
+    from lensmc.pipeline.executor import LocalPoolExecutor
 
     with pytest.raises(InvalidArgumentError, match="start_method"):
-        ProcessPoolExecutor(None, 2, start_method="fork")
+        LocalPoolExecutor(None, 2, start_method="fork")
 
 
 def test_local_cluster_gives_identical_rows_and_cleans_up(field, bank, reference, client):

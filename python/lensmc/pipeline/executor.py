@@ -9,7 +9,7 @@ numbers. Nothing relies on fork: the local pool starts its workers from a clean 
 
 - :class:`InProcessExecutor`: the caller's process, with the caller's objects.
 - :class:`ThreadExecutor`: ``threads`` threads of the caller's process, sharing its context.
-- :class:`ProcessPoolExecutor`: ``workers`` local processes; the pool's initializer builds
+- :class:`LocalPoolExecutor`: ``workers`` local processes; the pool's initializer builds
   each worker's context once.
 - :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
   that Dask is imported only when used).
@@ -41,7 +41,7 @@ if TYPE_CHECKING:  # run.py imports this module
     from .run import PipelineConfig
 
 __all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ThreadExecutor",
-           "ProcessPoolExecutor", "connect"]
+           "LocalPoolExecutor", "connect"]
 
 log = logging.getLogger(__name__)
 
@@ -164,7 +164,7 @@ def _pool_batch(key: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
     return measure_batch(_POOL_WORKER[key], tasks)
 
 
-class ProcessPoolExecutor:
+class LocalPoolExecutor:
     """Run the tasks on `workers` local processes, started from a clean interpreter.
 
     The inputs are pickled once per worker (as the initializer's argument), not per task.

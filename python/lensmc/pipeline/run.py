@@ -28,7 +28,7 @@ from ..measure import MeasureConfig
 from ..rendering import TemplateBank
 from .catalogue import build_chain_table, build_table
 from .checkpoint import Checkpoint, fingerprint
-from .executor import (InProcessExecutor, ProcessPoolExecutor, RunInputs, ThreadExecutor,
+from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
 from .inputs import ExposureInput, PSFInput, read_catalogue
 from .progress import Progress, summarise
@@ -170,7 +170,7 @@ def _executor(inputs, bank, todo, workers, threads, client):
 
         return DaskExecutor(inputs, client), "dask"
     if workers > 1 and len(todo) > 1:
-        return ProcessPoolExecutor(inputs, workers), "processes"
+        return LocalPoolExecutor(inputs, workers), "processes"
     if threads > 1 and len(todo) > 1:
         return ThreadExecutor(inputs.build_context(bank), threads), "threads"
     return InProcessExecutor(inputs.build_context(bank)), "in-process"
