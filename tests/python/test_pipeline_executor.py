@@ -1,9 +1,11 @@
-"""The executors of a catalogue run: in-process, a local pool of spawned processes, and a
-real two-worker ``distributed.LocalCluster``; checkpoints resumed on each; the CLI's
-``--scheduler`` with an address nobody listens on.
+"""The executors of a catalogue run: in-process, threads, a local pool of processes (with
+"spawn", and with the default start method) and a real two-worker
+``distributed.LocalCluster``, all giving the same rows bit for bit; checkpoints resumed on
+each; progress and the run summary; the CLI's ``--scheduler``, on the cluster and on an
+address nobody listens on.
 
 A tiny simulated field (5 galaxies, 2 dithered exposures) and MAP-only fits keep the module
-to well under a minute on 2 cores; the cluster is started once for the module.
+to about a minute on 2 cores; the cluster is started once for the module.
 """
 
 import json
