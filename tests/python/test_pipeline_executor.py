@@ -1,9 +1,11 @@
-"""The executors of a catalogue run: in-process, a local pool of spawned processes, and a
-real two-worker ``distributed.LocalCluster``; checkpoints resumed on each; the CLI's
-``--scheduler`` with an address nobody listens on.
+"""The executors of a catalogue run: in-process, threads, a local pool of processes (with
+"spawn", and with the default start method) and a real two-worker
+``distributed.LocalCluster``, all giving the same rows bit for bit; checkpoints resumed on
+each; progress and the run summary; the CLI's ``--scheduler``, on the cluster and on an
+address nobody listens on.
 
 A tiny simulated field (5 galaxies, 2 dithered exposures) and MAP-only fits keep the module
-to well under a minute on 2 cores; the cluster is started once for the module.
+to about a minute on 2 cores; the cluster is started once for the module.
 """
 
 import json
@@ -31,9 +33,9 @@ def fast():
     return config
 
 
-@pytest.fixture(scope="module")
-def field(tmp_path_factory):
-    """5 galaxies on a grid, 2 sub-pixel-dithered exposures, read back from FITS files."""
+def tiny_field(directory):
+    """5 galaxies on a grid, 2 sub-pixel-dithered exposures, read back from FITS files:
+    (exposures, psfs, catalogue, (first image file, first PSF file))."""
     config = SimulationConfig()
     config.layout.kind = "grid"
     config.layout.n_galaxies = 5
@@ -42,11 +44,16 @@ def field(tmp_path_factory):
     config.instrument.dither = "subpixel"
     config.shear.n_clones = 1
     config.population.galaxy_magnitudes = (20.5, 22.0)
-    result = simulate_field(config, tmp_path_factory.mktemp("executor_field"), seed=5)
+    result = simulate_field(config, directory, seed=5)
     exposures = [load_exposure(f.image) for f in result.exposures]
     psfs = [load_psf(f.psf) for f in result.exposures]
     files = (result.exposures[0].image, result.exposures[0].psf)
     return exposures, psfs, result.truth["OBJECT_ID", "RA", "DEC"], files
+
+
+@pytest.fixture(scope="module")
+def field(tmp_path_factory):
+    return tiny_field(tmp_path_factory.mktemp("executor_field"))
 
 
 @pytest.fixture(scope="module")
@@ -95,8 +102,18 @@ def test_reference_run_measures_every_object(reference, field):
     assert np.all(np.isfinite(reference["G1"])) and np.all(reference["LIKELIHOOD_CALLS"] > 0)
 
 
-def test_spawned_process_pool_gives_identical_rows(field, bank, reference):
+def test_spawned_process_pool_gives_identical_rows(field, bank, reference, monkeypatch):
+    # "spawn", the start method of every platform (the default is the forkserver where
+    # there is one; the resume test below runs on it).
+    monkeypatch.setattr("lensmc.pipeline.executor.START_METHOD", "spawn")
     assert_identical(reference, run(field, bank, workers=2))
+
+
+def test_fork_is_refused_as_a_start_method(field):
+    from lensmc.pipeline.executor import LocalPoolExecutor
+
+    with pytest.raises(InvalidArgumentError, match="start_method"):
+        LocalPoolExecutor(None, 2, start_method="fork")
 
 
 def test_local_cluster_gives_identical_rows_and_cleans_up(field, bank, reference, client):
@@ -201,7 +218,7 @@ def test_unreachable_scheduler_is_a_clear_error_within_30_s(field, tmp_path, cap
     address = f"tcp://127.0.0.1:{_free_port()}"
     start = time.perf_counter()
     with pytest.raises(InvalidArgumentError, match="scheduler: cannot reach"):
-        connect(address, timeout=2)
+        connect(address, timeout=1)
     assert time.perf_counter() - start < 10
     # The command line: exit status 2, a message naming the option, in under 30 s.
     image, psf = field[3]

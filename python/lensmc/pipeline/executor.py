@@ -4,12 +4,12 @@
 A worker gets the run once, as a :class:`RunInputs` (exposures, PSFs, catalogue columns,
 settings as plain values, the template bank's parameters: all picklable), and builds its
 :class:`~.group_measurement.WorkerContext` from it; tasks then carry only catalogue row
-numbers. Nothing relies on fork: the local pool starts its workers with "spawn", and a
-Dask worker may run on another machine.
+numbers. Nothing relies on fork: the local pool starts its workers from a clean interpreter
+("forkserver" or "spawn"), and a Dask worker may run on another machine.
 
 - :class:`InProcessExecutor`: the caller's process, with the caller's objects.
 - :class:`ThreadExecutor`: ``threads`` threads of the caller's process, sharing its context.
-- :class:`ProcessPoolExecutor`: ``workers`` local processes; the pool's initializer builds
+- :class:`LocalPoolExecutor`: ``workers`` local processes; the pool's initializer builds
   each worker's context once.
 - :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
   that Dask is imported only when used).
@@ -27,7 +27,7 @@ import inspect
 import logging
 import multiprocessing
 from dataclasses import dataclass
-from typing import Any, Dict, Iterator, List, Mapping, Optional, Sequence
+from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -37,13 +37,23 @@ from .group_measurement import GroupResult, WorkerContext, measure_group_task
 from .inputs import ExposureInput, PSFInput
 from .tasks import GroupTask
 
+if TYPE_CHECKING:  # run.py imports this module
+    from .run import PipelineConfig
+
 __all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ThreadExecutor",
-           "ProcessPoolExecutor", "connect"]
+           "LocalPoolExecutor", "connect"]
 
 log = logging.getLogger(__name__)
 
 #: Seconds to wait for a scheduler before giving up.
 CONNECT_TIMEOUT = 10.0
+#: How the local pool starts its workers. Both start from a clean interpreter and get the
+#: run only from the initializer's argument; "forkserver" forks them from a server process
+#: that has imported lensmc once, so a pool starts in a fraction of a second after the
+#: first (about 0.2 s against 3-10 s with "spawn", which is the fallback where there is no
+#: forkserver).
+START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() \
+    else "spawn"
 
 
 def bank_parameters(bank: TemplateBank) -> Dict[str, float]:
@@ -75,7 +85,7 @@ class RunInputs:
     exposures: List[ExposureInput]
     psfs: List[PSFInput]
     catalogue: Mapping[str, np.ndarray]
-    config: Any
+    config: "PipelineConfig"
     measure_config: Dict[str, Any]
     bank: Dict[str, float]
     zero_point: float
@@ -154,19 +164,37 @@ def _pool_batch(key: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
     return measure_batch(_POOL_WORKER[key], tasks)
 
 
-class ProcessPoolExecutor:
-    """Run the tasks on `workers` local processes, started with "spawn".
+class LocalPoolExecutor:
+    """Run the tasks on `workers` local processes, started from a clean interpreter.
 
     The inputs are pickled once per worker (as the initializer's argument), not per task.
+
+    Parameters
+    ----------
+    inputs : RunInputs
+    workers : int
+    start_method : {"spawn", "forkserver"}, optional
+        Default :data:`START_METHOD`. ("fork" is refused: the workers must not depend on
+        what the parent process holds.)
     """
 
-    def __init__(self, inputs: RunInputs, workers: int) -> None:
+    def __init__(self, inputs: RunInputs, workers: int,
+                 start_method: Optional[str] = None) -> None:
+        start_method = start_method or START_METHOD
+        if start_method not in ("spawn", "forkserver"):
+            raise InvalidArgumentError(f"start_method: must be 'spawn' or 'forkserver', "
+                                       f"got {start_method!r}")
         self.inputs = inputs
         self.workers = workers
+        self.start_method = start_method
 
     def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
         """Yield each task's result as its batch finishes."""
-        context = multiprocessing.get_context("spawn")
+        context = multiprocessing.get_context(self.start_method)
+        if self.start_method == "forkserver":
+            # Imported once by the server, not by every worker (only the first server
+            # start of the process reads this).
+            context.set_forkserver_preload(["lensmc.pipeline.executor"])
         with concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=context, initializer=_start_pool_worker,
                 initargs=(self.inputs,)) as pool:

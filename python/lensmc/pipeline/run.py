@@ -29,7 +29,7 @@ from ..measure import MeasureConfig
 from ..rendering import TemplateBank
 from .catalogue import build_chain_table, build_table
 from .checkpoint import Checkpoint, fingerprint
-from .executor import (InProcessExecutor, ProcessPoolExecutor, RunInputs, ThreadExecutor,
+from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
 from .inputs import ExposureInput, PSFInput, read_catalogue
 from .progress import Progress, summarise
@@ -137,7 +137,7 @@ def _executor(inputs, bank, todo, workers, threads, client):
 
         return DaskExecutor(inputs, client), "dask"
     if workers > 1 and len(todo) > 1:
-        return ProcessPoolExecutor(inputs, workers), "processes"
+        return LocalPoolExecutor(inputs, workers), "processes"
     if threads > 1 and len(todo) > 1:
         return ThreadExecutor(inputs.build_context(bank), threads), "threads"
     return InProcessExecutor(inputs.build_context(bank)), "in-process"
@@ -184,7 +184,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     measure_config : MeasureConfig, optional
     config : PipelineConfig, optional
     workers : int
-        Local processes (started with "spawn"); results do not depend on it.
+        Local processes (started from a clean interpreter, never forked from this one:
+        see :data:`~.executor.START_METHOD`); results do not depend on it.
     bank : TemplateBank, optional
         Used as is in this process; other processes rebuild it from its configuration.
     checkpoint : path, optional
