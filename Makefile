@@ -9,7 +9,7 @@ JOBS ?= 2
 
 .PHONY: test demo system-deps venv install cpp-build cpp-test python-test clean
 
-test: cpp-test python-test
+test: cpp-test typecheck python-test
 
 system-deps:
 	bash scripts/install_system_deps.sh
@@ -33,6 +33,16 @@ cpp-test: cpp-build
 
 python-test: install
 	cd tests/python && ../../$(VPY) -m pytest -q
+
+.PHONY: typecheck stubs
+
+# mypy --strict on python/lensmc; the modules not annotated yet are listed in pyproject.toml.
+typecheck: install
+	$(VPY) -m mypy
+
+# Regenerate python/lensmc/_core.pyi after a change to the bindings.
+stubs: install
+	$(VPY) scripts/generate_core_stub.py
 
 demo: install
 	$(VPY) -m lensmc.demo

@@ -6,12 +6,20 @@ C-contiguous float64 copies. Complex, boolean, object and string arrays are reje
 error that names the argument, never silently reinterpreted.
 """
 
+from typing import Any, Optional
+
 import numpy as np
+import numpy.typing as npt
 
 from .errors import InvalidArgumentError
 
+#: A float64 array, as handed to and returned by the C++ core.
+FloatArray = npt.NDArray[np.float64]
+#: A complex array (ellipticities and shears as e1 + i e2).
+ComplexArray = npt.NDArray[np.complex128]
 
-def to_array(value, name, dtype=None):
+
+def to_array(value: Any, name: str, dtype: Optional[npt.DTypeLike] = None) -> npt.NDArray[Any]:
     """``np.asarray(value, dtype)``, with numpy's errors for ragged or non-numeric input
     re-raised as InvalidArgumentError naming the argument."""
     try:
@@ -20,7 +28,7 @@ def to_array(value, name, dtype=None):
         raise InvalidArgumentError(f"{name}: cannot be read as a numeric array ({error})") from None
 
 
-def as_image(value, name, ndim=2):
+def as_image(value: npt.ArrayLike, name: str, ndim: int = 2) -> FloatArray:
     """Return `value` as a native-endian, C-contiguous float64 array of `ndim` dimensions.
 
     Parameters
@@ -54,7 +62,7 @@ def as_image(value, name, ndim=2):
     return np.ascontiguousarray(array, dtype=np.float64)
 
 
-def as_jacobian(value, name="jacobian"):
+def as_jacobian(value: npt.ArrayLike, name: str = "jacobian") -> FloatArray:
     """Return a 2x2 local Jacobian [[du/dx, du/dy], [dv/dx, dv/dy]] (arcsec/pixel) as floats.
 
     Raises

@@ -13,10 +13,13 @@ Examples
     lensmc simulate --output sims2 --config sims/config.json --clones 2
 """
 
+from __future__ import annotations
+
 import argparse
 import json
 import sys
 import time
+from typing import Any, Optional, Sequence
 
 from . import __version__
 from .cli_measure import add_measure_parser
@@ -25,18 +28,19 @@ from .errors import InvalidArgumentError
 __all__ = ["main", "build_parser"]
 
 
-def main(argv=None):
+def main(argv: Optional[Sequence[str]] = None) -> int:
     """Run the command line with `argv` (default: ``sys.argv[1:]``); returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return args.func(args)
+        status: int = args.func(args)
+        return status
     except InvalidArgumentError as error:
         print(f"lensmc {args.command}: error: {error}", file=sys.stderr)
         return 2
 
 
-def build_parser():
+def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
         prog="lensmc", description="Weak-lensing shear measurement by forward modelling.")
@@ -47,7 +51,7 @@ def build_parser():
     return parser
 
 
-def add_simulate_parser(subparsers):
+def add_simulate_parser(subparsers: "argparse._SubParsersAction[Any]") -> None:
     """``lensmc simulate``: write simulated exposures, PSFs and a truth catalogue.
 
     Options left out keep the value of ``--config`` (a JSON file as the command writes,
@@ -106,7 +110,7 @@ _SIMULATE_OPTIONS = {
 }
 
 
-def run_simulate(args):
+def run_simulate(args: argparse.Namespace) -> int:
     """Run ``lensmc simulate`` from parsed arguments; returns the exit status."""
     from .simulation import SimulationConfig, simulate_field
 
@@ -123,7 +127,7 @@ def run_simulate(args):
         value = getattr(args, option)
         if value is None:
             continue
-        target = config
+        target: Any = config
         for name in path[:-1]:
             target = getattr(target, name)
         setattr(target, path[-1], tuple(value) if isinstance(value, list) else value)

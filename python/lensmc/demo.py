@@ -9,25 +9,30 @@ default MCMC; the shear bias m, c is regressed with the clone pairs as the indep
 points; the catalogue (FITS) and plots (PNG) go to the output folder.
 """
 
+from __future__ import annotations
+
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 from astropy.coordinates import SkyCoord
-from astropy.table import vstack
+from astropy.table import Table, vstack
 
-from .calibration import MATCH_RADIUS, shear_bias, star_galaxy_metrics
+from .calibration import MATCH_RADIUS, ShearBias, shear_bias, star_galaxy_metrics
 from .pipeline import load_exposure, load_psf, measure_catalogue, write_catalogue
 from .plots import plot_chi2_histogram, plot_ellipticity_scatter, plot_mc_plane, plot_residuals
-from .simulation import SimulationConfig, simulate_field
+from .simulation import ExposureFiles, SimulationConfig, SimulationResult, simulate_field
 
 __all__ = ["run_demo", "main"]
 
 
-def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, shear=0.05,
-             progress=True):
+def run_demo(output: Union[str, "os.PathLike[str]"] = "lensmc-demo", workers: int = 2,
+             patches: int = 8, galaxies: int = 25, seed: int = 1, shear: float = 0.05,
+             progress: bool = True) -> Tuple[Table, ShearBias, float]:
     """Simulate, measure and calibrate; returns (catalogue, ShearBias, seconds).
 
     A few hundred galaxies constrain m only to a few percent at the survey's |g| = 0.02, so
@@ -49,7 +54,7 @@ def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, sh
           f"{config.instrument.n_exposures} exposures, |g| = {shear} ({simulated:.1f} s)")
 
     tables = []
-    groups = {}
+    groups: Dict[Tuple[int, int], List[ExposureFiles]] = {}
     for f in sim.exposures:
         groups.setdefault((f.patch, f.clone), []).append(f)
     measure_start = time.perf_counter()
@@ -104,7 +109,7 @@ def run_demo(output="lensmc-demo", workers=2, patches=8, galaxies=25, seed=1, sh
     return catalogue, bias, time.perf_counter() - start
 
 
-def _residual_panels(sim, catalogue, path, count=3):
+def _residual_panels(sim: SimulationResult, catalogue: Table, path: Path, count: int = 3) -> None:
     """Data, model and residual, in the first exposure, of the `count` highest-SNR galaxies."""
     from .pipeline.local_wcs import local_jacobian
     from .pipeline.stamps import cut_stamp
@@ -140,7 +145,8 @@ def _residual_panels(sim, catalogue, path, count=3):
     plot_residuals(np.array(data), np.array(models), np.array(weights), path, titles=titles)
 
 
-def main(argv=None):
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the demonstration from the command line; returns the exit status."""
     parser = argparse.ArgumentParser(prog="python -m lensmc.demo", description=__doc__.split("\n")[0])
     parser.add_argument("--output", default="lensmc-demo", help="output folder (default: %(default)s)")
     parser.add_argument("--workers", type=int, default=2)

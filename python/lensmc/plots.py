@@ -10,15 +10,22 @@ Euclid requirement on the knowledge of the bias is σ_m < 2e-3, σ_c < 3e-4, and
 target for the shear measurement alone is σ_m < 5e-4, σ_c < 5e-5 (Cropper et al. 2013).
 """
 
+from __future__ import annotations
+
 import math
+import os
+from typing import Any, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
+from astropy.table import Table
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from ._arrays import to_array
+from ._arrays import FloatArray, to_array
 from .calibration._inputs import as_components, as_weights
+from .calibration.bias import ShearBias
 from .errors import InvalidArgumentError
 
 __all__ = [
@@ -39,19 +46,24 @@ MEASUREMENT_TARGET = (5e-4, 5e-5)
 # The paper marks component 1 with triangles and component 2 with circles.
 _COMPONENT_MARKERS = ("^", "o")
 
+#: An output file: a path or a file name.
+PathLike = Union[str, "os.PathLike[str]"]
 
-def _new_figure(**kwargs):
+
+def _new_figure(**kwargs: Any) -> Figure:
     figure = Figure(layout="constrained", **kwargs)
     FigureCanvasAgg(figure)
     return figure
 
 
-def _save(figure, path, dpi=120):
+def _save(figure: Figure, path: PathLike, dpi: int = 120) -> Figure:
     figure.savefig(path, dpi=dpi)
     return figure
 
 
-def plot_mc_plane(biases, path, requirement=EUCLID_REQUIREMENT, target=MEASUREMENT_TARGET):
+def plot_mc_plane(biases: Mapping[str, ShearBias], path: PathLike,
+                  requirement: Tuple[float, float] = EUCLID_REQUIREMENT,
+                  target: Optional[Tuple[float, float]] = MEASUREMENT_TARGET) -> Figure:
     """Multiplicative against additive bias, per component, over the requirement boxes.
 
     Parameters
@@ -102,8 +114,9 @@ def plot_mc_plane(biases, path, requirement=EUCLID_REQUIREMENT, target=MEASUREME
     return _save(figure, path)
 
 
-def plot_bias_binned(table, path, part="", requirement=EUCLID_REQUIREMENT,
-                     xlabel=r"true $I_\mathrm{E}$"):
+def plot_bias_binned(table: Table, path: PathLike, part: str = "",
+                     requirement: Tuple[float, float] = EUCLID_REQUIREMENT,
+                     xlabel: str = r"true $I_\mathrm{E}$") -> Figure:
     """Bias m and c against the binning variable, per component, with error bars.
 
     The shaded band is the requirement relaxed bin by bin as in the paper (Sect. 4.2): the
@@ -159,7 +172,8 @@ def plot_bias_binned(table, path, part="", requirement=EUCLID_REQUIREMENT,
     return _save(figure, path)
 
 
-def plot_residuals(data, model, weight, path, titles=None):
+def plot_residuals(data: npt.ArrayLike, model: npt.ArrayLike, weight: npt.ArrayLike,
+                   path: PathLike, titles: Optional[Sequence[str]] = None) -> Figure:
     """Data, model and normalised residual images for chosen objects, one row each.
 
     Parameters
@@ -221,7 +235,8 @@ def plot_residuals(data, model, weight, path, titles=None):
     return _save(figure, path)
 
 
-def plot_chi2_histogram(chi2_nu, path, dof=None, bins=60):
+def plot_chi2_histogram(chi2_nu: npt.ArrayLike, path: PathLike, dof: Optional[float] = None,
+                        bins: int = 60) -> Figure:
     """Histogram of the reduced χ² of the fits, optionally against its expected density.
 
     Parameters
@@ -275,7 +290,8 @@ def plot_chi2_histogram(chi2_nu, path, dof=None, bins=60):
     return _save(figure, path)
 
 
-def plot_ellipticity_scatter(e_true, e_meas, path, weight=None):
+def plot_ellipticity_scatter(e_true: npt.ArrayLike, e_meas: npt.ArrayLike, path: PathLike,
+                             weight: Optional[npt.ArrayLike] = None) -> Figure:
     """Measured against input ellipticity, one panel per component.
 
     Parameters
@@ -291,24 +307,23 @@ def plot_ellipticity_scatter(e_true, e_meas, path, weight=None):
     -------
     matplotlib.figure.Figure
     """
-    e_true = as_components(e_true, "e_true")
-    e_meas = as_components(e_meas, "e_meas", len(e_true))
-    weight = np.ones(len(e_true)) if weight is None else as_weights(weight, len(e_true))
-    keep = (weight > 0) & np.all(np.isfinite(e_true), axis=1) & np.all(np.isfinite(e_meas),
-                                                                         axis=1)
+    true: FloatArray = as_components(e_true, "e_true")
+    meas: FloatArray = as_components(e_meas, "e_meas", len(true))
+    w: FloatArray = np.ones(len(true)) if weight is None else as_weights(weight, len(true))
+    keep = (w > 0) & np.all(np.isfinite(true), axis=1) & np.all(np.isfinite(meas), axis=1)
     if not np.any(keep):
         raise InvalidArgumentError("e_meas: no finite, positively weighted objects to plot")
-    e_true, e_meas, weight = e_true[keep], e_meas[keep], weight[keep]
+    true, meas, w = true[keep], meas[keep], w[keep]
     figure = _new_figure(figsize=(9, 4.5))
     axes = figure.subplots(1, 2)
     # Many points overlap: fade them with the sample size so the density stays visible.
-    alpha = float(np.clip(300.0 / len(e_true), 0.05, 0.8))
+    alpha = float(np.clip(300.0 / len(true), 0.05, 0.8))
     for i, ax in enumerate(axes):
-        rms = math.sqrt(np.sum(weight * (e_meas[:, i] - e_true[:, i]) ** 2) / np.sum(weight))
-        ax.scatter(e_true[:, i], e_meas[:, i], s=3, alpha=alpha, color="C0", lw=0,
+        rms = math.sqrt(np.sum(w * (meas[:, i] - true[:, i]) ** 2) / np.sum(w))
+        ax.scatter(true[:, i], meas[:, i], s=3, alpha=alpha, color="C0", lw=0,
                    rasterized=True)
         ax.plot([-1, 1], [-1, 1], color="k", lw=0.8)
-        ax.text(0.04, 0.95, f"rms($\\hat\\epsilon-\\epsilon$) = {rms:.4f}\nN = {len(e_true)}",
+        ax.text(0.04, 0.95, f"rms($\\hat\\epsilon-\\epsilon$) = {rms:.4f}\nN = {len(true)}",
                 transform=ax.transAxes, va="top", fontsize="small")
         ax.set_xlim(-1, 1)
         ax.set_ylim(-1, 1)

@@ -18,17 +18,22 @@ Examples
 """
 
 import warnings
+from typing import Literal, Optional, Tuple
 
 import numpy as np
+import numpy.typing as npt
 
 from . import _core
-from ._arrays import as_image, as_jacobian, to_array
+from ._arrays import FloatArray, as_image, as_jacobian, to_array
 from .errors import InvalidArgumentError, PSFNormalisationWarning
 
 __all__ = ["TemplateBank", "PSFConvolver", "GalaxyRenderer"]
 
 #: Relative deviation of a PSF image's sum from 1 above which a warning is issued.
 PSF_SUM_TOLERANCE = 1e-3
+
+#: A profile component of the bank.
+Component = Literal["disc", "bulge"]
 
 
 class TemplateBank:
@@ -52,8 +57,9 @@ class TemplateBank:
     Built once (about 0.1 s); immutable and safe to share between threads.
     """
 
-    def __init__(self, disc_truncation=4.5, bulge_sersic_index=1.0, bulge_size_ratio=0.15,
-                 bulge_truncation=4.5, kappa_max=300.0, kappa_step=0.05):
+    def __init__(self, disc_truncation: float = 4.5, bulge_sersic_index: float = 1.0,
+                 bulge_size_ratio: float = 0.15, bulge_truncation: float = 4.5,
+                 kappa_max: float = 300.0, kappa_step: float = 0.05) -> None:
         config = _core.ProfileConfig()
         config.disc_truncation = float(disc_truncation)
         config.bulge_sersic_index = float(bulge_sersic_index)
@@ -64,20 +70,20 @@ class TemplateBank:
         self._core = _core.TemplateBank(config)
 
     @property
-    def config(self):
+    def config(self) -> _core.ProfileConfig:
         """The profile configuration (a read-only copy)."""
         return self._core.config
 
-    def value(self, component, kappa):
+    def value(self, component: Component, kappa: npt.ArrayLike) -> FloatArray:
         """Interpolated template T(kappa) of ``"disc"`` or ``"bulge"`` at kappa = k r_e."""
-        kappa = np.asarray(kappa, dtype=np.float64)
-        return self._core.value(component, np.ascontiguousarray(kappa))
+        values = np.asarray(kappa, dtype=np.float64)
+        return self._core.value(component, np.ascontiguousarray(values))
 
-    def exact(self, component, kappa):
+    def exact(self, component: Component, kappa: float) -> float:
         """The template computed directly by quadrature at one kappa (slow; for checks)."""
         return self._core.exact(component, float(kappa))
 
-    def truncated_flux_fraction(self, component):
+    def truncated_flux_fraction(self, component: Component) -> float:
         """Fraction of the untruncated profile's flux inside the truncation radius."""
         return self._core.truncated_flux_fraction(component)
 
@@ -102,7 +108,8 @@ class PSFConvolver:
     pixel_response : bool
         Convolve with the exact native-pixel top-hat (default True).
     support_threshold : float
-        Skip model frequencies where |PSF FT x pixel response| is at most this.
+        Skip model frequencies where the modulus of the PSF's Fourier transform times the
+        pixel response is at most this.
     max_centroid_offset : float
         Largest allowed distance (native pixels) between the PSF centroid and `centre`.
 
@@ -118,9 +125,11 @@ class PSFConvolver:
         far from the centre, or bad settings; the message names the argument.
     """
 
-    def __init__(self, psf, stamp_size, oversampling=3, centre=None, bulge_psf=None,
-                 bulge_centre=None, pixel_response=True, support_threshold=1e-6,
-                 max_centroid_offset=0.5):
+    def __init__(self, psf: npt.ArrayLike, stamp_size: int, oversampling: int = 3,
+                 centre: Optional[Tuple[float, float]] = None,
+                 bulge_psf: Optional[npt.ArrayLike] = None,
+                 bulge_centre: Optional[Tuple[float, float]] = None, pixel_response: bool = True,
+                 support_threshold: float = 1e-6, max_centroid_offset: float = 0.5) -> None:
         if int(oversampling) != oversampling:
             raise InvalidArgumentError(f"oversampling: must be an integer, got {oversampling}")
         if int(stamp_size) != stamp_size:
@@ -131,10 +140,10 @@ class PSFConvolver:
         config.pixel_response = bool(pixel_response)
         config.support_threshold = float(support_threshold)
         config.max_centroid_offset = float(max_centroid_offset)
-        psf = as_image(psf, "psf")
+        image = as_image(psf, "psf")
         bulge = None if bulge_psf is None else as_image(bulge_psf, "bulge_psf")
         self._core = _core.PSFConvolver(
-            psf, config, _centre(centre, "centre"), bulge, _centre(bulge_centre, "bulge_centre")
+            image, config, _centre(centre, "centre"), bulge, _centre(bulge_centre, "bulge_centre")
         )
         for component, name in ((0, "psf"), (1, "bulge_psf")):
             total = self._core.input_sum(component)
@@ -143,17 +152,17 @@ class PSFConvolver:
                               PSFNormalisationWarning, stacklevel=2)
 
     @property
-    def stamp_size(self):
+    def stamp_size(self) -> int:
         """Side N of the native-pixel stamps."""
         return self._core.stamp_size
 
     @property
-    def oversampling(self):
+    def oversampling(self) -> int:
         """Integer oversampling of the model grid."""
         return self._core.oversampling
 
     @property
-    def support_fraction(self):
+    def support_fraction(self) -> float:
         """Fraction of the model's Fourier grid inside the PSF support (what a render visits)."""
         return self._core.support_fraction
 
@@ -172,26 +181,30 @@ class GalaxyRenderer:
         Astrometric correction (du, dv) in arcsec added to every galaxy's offset.
     """
 
-    def __init__(self, bank, convolver, jacobian=((0.1, 0.0), (0.0, 0.1)), offset=(0.0, 0.0)):
+    def __init__(self, bank: TemplateBank, convolver: PSFConvolver,
+                 jacobian: npt.ArrayLike = ((0.1, 0.0), (0.0, 0.1)),
+                 offset: npt.ArrayLike = (0.0, 0.0)) -> None:
         if not isinstance(bank, TemplateBank):
             raise InvalidArgumentError("bank: expected a lensmc.TemplateBank")
         if not isinstance(convolver, PSFConvolver):
             raise InvalidArgumentError("convolver: expected a lensmc.PSFConvolver")
         j = as_jacobian(jacobian)
-        offset = to_array(offset, "offset", np.float64)
-        if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+        shift = to_array(offset, "offset", np.float64)
+        if shift.shape != (2,) or not np.all(np.isfinite(shift)):
             raise InvalidArgumentError("offset: expected two finite numbers (du, dv) in arcsec")
         self._core = _core.GalaxyRenderer(
             bank._core, convolver._core, _core.Jacobian(j[0, 0], j[0, 1], j[1, 0], j[1, 1]),
-            float(offset[0]), float(offset[1]),
+            float(shift[0]), float(shift[1]),
         )
 
     @property
-    def stamp_size(self):
+    def stamp_size(self) -> int:
         """Side N of the rendered stamps."""
         return self._core.stamp_size
 
-    def render(self, e1=0.0, e2=0.0, re=0.3, du=0.0, dv=0.0, components="both"):
+    def render(self, e1: float = 0.0, e2: float = 0.0, re: float = 0.3, du: float = 0.0,
+               dv: float = 0.0, components: Literal["both", "disc", "bulge"] = "both",
+               ) -> Tuple[Optional[FloatArray], Optional[FloatArray]]:
         """Render the disc and/or bulge of a galaxy.
 
         Parameters
@@ -215,7 +228,7 @@ class GalaxyRenderer:
         return self._core.render(params, components)
 
 
-def _centre(value, name):
+def _centre(value: Optional[npt.ArrayLike], name: str) -> Optional[Tuple[float, float]]:
     if value is None:
         return None
     centre = to_array(value, name, np.float64)

@@ -4,13 +4,18 @@ Catalogue columns arrive as astropy columns (often big-endian), lists, or comple
 they are converted here once to native float64, with errors that name the argument.
 """
 
-import numpy as np
+from __future__ import annotations
 
-from .._arrays import to_array
+from typing import Optional
+
+import numpy as np
+import numpy.typing as npt
+
+from .._arrays import FloatArray, to_array
 from ..errors import InvalidArgumentError
 
 
-def as_vector(value, name, length=None):
+def as_vector(value: npt.ArrayLike, name: str, length: Optional[int] = None) -> FloatArray:
     """Return `value` as a 1-D float64 array, optionally of a given length."""
     array = to_array(value, name)
     if array.dtype.kind not in "iuf":
@@ -22,7 +27,8 @@ def as_vector(value, name, length=None):
     return np.ascontiguousarray(array, dtype=np.float64)
 
 
-def as_components(value, name, length=None):
+def as_components(value: npt.ArrayLike, name: str, length: Optional[int] = None,
+                  ) -> FloatArray:
     """Return a spin-2 quantity as an (N, 2) float64 array of its two components.
 
     Accepts either a complex 1-D array (ε1 + iε2, the paper's notation) or a real
@@ -44,7 +50,7 @@ def as_components(value, name, length=None):
     return np.ascontiguousarray(array, dtype=np.float64)
 
 
-def as_weights(value, length):
+def as_weights(value: npt.ArrayLike, length: Optional[int]) -> FloatArray:
     """Return shear weights as a 1-D float64 array; they must be finite and non-negative."""
     weight = as_vector(value, "weight", length)
     if not np.all(np.isfinite(weight)):
@@ -54,7 +60,7 @@ def as_weights(value, length):
     return weight
 
 
-def require_finite(array, name):
+def require_finite(array: FloatArray, name: str) -> None:
     """Raise unless every entry of `array` is finite."""
     if not np.all(np.isfinite(array)):
         raise InvalidArgumentError(f"{name}: must be finite where the weight is positive")

@@ -11,12 +11,16 @@ ellipticities rotated by 45°, same shear) are handled by passing their clone-se
 `groups`; see :func:`fit_line` for why that changes the errors but not the estimate.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
 from astropy.table import Table
 
-from .._arrays import to_array
+from .._arrays import ComplexArray, FloatArray, to_array
 from ..errors import InvalidArgumentError
 from ..simulation.shear import shear_ellipticity
 from ._inputs import as_components, as_vector, as_weights, require_finite
@@ -97,35 +101,35 @@ class ShearBias:
     n_points: int
 
     @property
-    def m(self):
+    def m(self) -> float:
         """Component average (m1 + m2) / 2."""
         return 0.5 * (self.m1 + self.m2)
 
     @property
-    def m_err(self):
+    def m_err(self) -> float:
         """Error of :attr:`m`, treating the two components' errors as independent."""
         return 0.5 * float(np.hypot(self.m1_err, self.m2_err))
 
     @property
-    def c(self):
+    def c(self) -> float:
         """Component average (c1 + c2) / 2."""
         return 0.5 * (self.c1 + self.c2)
 
     @property
-    def c_err(self):
+    def c_err(self) -> float:
         """Error of :attr:`c`, treating the two components' errors as independent."""
         return 0.5 * float(np.hypot(self.c1_err, self.c2_err))
 
     @classmethod
-    def _from_fits(cls, fit1, fit2, n_objects):
+    def _from_fits(cls, fit1: LinearFit, fit2: LinearFit, n_objects: int) -> ShearBias:
         n_points = fit1.dof + 2
         return cls(fit1.slope, fit1.slope_err, fit2.slope, fit2.slope_err,
                    fit1.intercept, fit1.intercept_err, fit2.intercept, fit2.intercept_err,
                    n_objects, n_points)
 
-    def _plus(self, other):
+    def _plus(self, other: ShearBias) -> ShearBias:
         # The paper's total = measurement + selection, errors added in quadrature (Sect. 4.2).
-        def q(a, b):
+        def q(a: float, b: float) -> float:
             return float(np.hypot(a, b))
 
         return ShearBias(self.m1 + other.m1, q(self.m1_err, other.m1_err),
@@ -180,7 +184,8 @@ class PSFLeakage:
     n_patches: int
 
 
-def fit_line(y, x, weight, groups=None):
+def fit_line(y: npt.ArrayLike, x: npt.ArrayLike, weight: npt.ArrayLike,
+             groups: Optional[npt.ArrayLike] = None) -> LinearFit:
     """Weighted least-squares line y = slope x + intercept with the paper's App. E errors.
 
     With J = (x, 1) the N x 2 Jacobian and w the diagonal weight matrix, minimising
@@ -250,7 +255,8 @@ def fit_line(y, x, weight, groups=None):
     return fit
 
 
-def shear_bias(e, g, weight, groups=None):
+def shear_bias(e: npt.ArrayLike, g: npt.ArrayLike, weight: npt.ArrayLike,
+               groups: Optional[npt.ArrayLike] = None) -> ShearBias:
     """Multiplicative and additive shear bias, ε̂_i = (1 + m_i) g_i + c_i, per component.
 
     Parameters
@@ -281,7 +287,8 @@ def shear_bias(e, g, weight, groups=None):
     return result
 
 
-def bias_split(e, e_sel, g, weight, groups=None):
+def bias_split(e: npt.ArrayLike, e_sel: npt.ArrayLike, g: npt.ArrayLike, weight: npt.ArrayLike,
+               groups: Optional[npt.ArrayLike] = None) -> BiasSplit:
     """Total shear bias split into measurement and selection terms (paper Sect. 4.2).
 
     The selection bias is the bias of ε_sel, the true sheared ellipticity of the same
@@ -320,7 +327,9 @@ def bias_split(e, e_sel, g, weight, groups=None):
     return split
 
 
-def binned_shear_bias(e, g, weight, x, bins=MAGNITUDE_BINS, e_sel=None, groups=None):
+def binned_shear_bias(e: npt.ArrayLike, g: npt.ArrayLike, weight: npt.ArrayLike, x: npt.ArrayLike,
+                      bins: npt.ArrayLike = MAGNITUDE_BINS, e_sel: Optional[npt.ArrayLike] = None,
+                      groups: Optional[npt.ArrayLike] = None) -> Table:
     """Shear bias in bins of a per-object variable (default: true magnitude, paper Sect. 4.2).
 
     Bin in a true quantity (input magnitude) rather than a measured one (SNR, size): those
@@ -361,7 +370,7 @@ def binned_shear_bias(e, g, weight, x, bins=MAGNITUDE_BINS, e_sel=None, groups=N
 
     parts = ("",) if e_sel is None else ("", "_meas", "_sel")
     names = ["m1", "m2", "c1", "c2", "m", "c"]
-    columns = {"x_low": bins[:-1], "x_high": bins[1:]}
+    columns: Dict[str, npt.NDArray[Any]] = {"x_low": bins[:-1], "x_high": bins[1:]}
     columns["x_mean"] = np.full(len(bins) - 1, np.nan)
     columns["n_objects"] = np.zeros(len(bins) - 1, dtype=np.int64)
     columns["n_points"] = np.zeros(len(bins) - 1, dtype=np.int64)
@@ -381,6 +390,7 @@ def binned_shear_bias(e, g, weight, x, bins=MAGNITUDE_BINS, e_sel=None, groups=N
             continue
         columns["x_mean"][k] = float(np.sum(w * x[rows]) / np.sum(w))
         bin_labels = None if labels is None else labels[rows]
+        results: Dict[str, Optional[ShearBias]]
         if e_sel is None:
             results = {"": _bias(e[rows] - g[rows], g[rows], w, bin_labels)}
         else:
@@ -397,7 +407,7 @@ def binned_shear_bias(e, g, weight, x, bins=MAGNITUDE_BINS, e_sel=None, groups=N
     return Table(columns)
 
 
-def psf_leakage(c, c_err, e_psf):
+def psf_leakage(c: npt.ArrayLike, c_err: npt.ArrayLike, e_psf: npt.ArrayLike) -> PSFLeakage:
     """PSF leakage α from a straight-line fit of additive bias against PSF ellipticity.
 
     Fits c_i = α_i ε_PSF,i + c0_i per component across patches (or PSF realisations),
@@ -441,7 +451,8 @@ def psf_leakage(c, c_err, e_psf):
                       f1.intercept, f1.intercept_err, f2.intercept, f2.intercept_err, len(c))
 
 
-def sheared_ellipticity(e, g):
+def sheared_ellipticity(e: npt.ArrayLike, g: npt.ArrayLike,
+                        ) -> Union[ComplexArray, FloatArray]:
     """Apply a reduced shear g to intrinsic ellipticities ε = (a - b)/(a + b) e^{2iφ}.
 
     ε_s = (ε + g) / (1 + g* ε) for |g| < 1 (Seitz & Schneider 1997). For this ellipticity
@@ -475,20 +486,21 @@ def sheared_ellipticity(e, g):
     return sheared if complex_input else np.stack([sheared.real, sheared.imag], axis=1)
 
 
-def _group_labels(groups, length):
+def _group_labels(groups: npt.ArrayLike, length: int) -> npt.NDArray[np.intp]:
     labels = to_array(groups, "groups")
     if labels.ndim != 1 or len(labels) != length:
         raise InvalidArgumentError(f"groups: expected a 1-D array of {length} labels")
     return np.unique(labels, return_inverse=True)[1].ravel()
 
 
-def _reduce_groups(y, x, weight, labels, x_name):
+def _reduce_groups(y: FloatArray, x: FloatArray, weight: FloatArray, labels: npt.NDArray[np.intp],
+                   x_name: str) -> Tuple[FloatArray, FloatArray, FloatArray]:
     """Weighted means of y (n, k) over each clone set, with the set's x (n, k) and weight sum.
 
     x must be the same for every member of a set (clones share one shear).
     """
     n_groups = int(labels.max()) + 1 if len(labels) else 0
-    w_sum = np.bincount(labels, weight, n_groups)
+    w_sum = np.bincount(labels, weight, n_groups).astype(np.float64, copy=False)
     members = np.bincount(labels, minlength=n_groups)
     present = w_sum > 0
     x_group = np.empty((n_groups, x.shape[1]))
@@ -506,7 +518,7 @@ def _reduce_groups(y, x, weight, labels, x_name):
     return y_group[present], x_group[present], w_sum[present]
 
 
-def _solve(y, x, weight):
+def _solve(y: FloatArray, x: FloatArray, weight: FloatArray) -> Optional[LinearFit]:
     """App. E fit on rows that all have positive weight; None when it is undetermined."""
     if len(y) < 3:
         return None
@@ -534,7 +546,8 @@ def _solve(y, x, weight):
     )
 
 
-def _bias(y, g, weight, labels):
+def _bias(y: FloatArray, g: FloatArray, weight: FloatArray, labels: Optional[npt.NDArray[np.intp]],
+          ) -> Optional[ShearBias]:
     """ShearBias of y = e - g (or any residual) on g, None when undetermined."""
     keep = weight > 0
     y, g, weight = y[keep], g[keep], weight[keep]
@@ -549,7 +562,8 @@ def _bias(y, g, weight, labels):
     return ShearBias._from_fits(fits[0], fits[1], n_objects)
 
 
-def _split(e, e_sel, g, weight, labels):
+def _split(e: FloatArray, e_sel: FloatArray, g: FloatArray, weight: FloatArray,
+           labels: Optional[npt.NDArray[np.intp]]) -> Optional[BiasSplit]:
     keep = weight > 0
     require_finite(e_sel[keep], "e_sel")
     measurement = _bias(e - e_sel, g, weight, labels)

@@ -4,12 +4,16 @@ The paper (Sect. 4.1) matches each measured object to the input catalogue within
 the LensMC search region around a detection, and drops measured objects without a match.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from astropy import units as u
 from astropy.coordinates import SkyCoord, search_around_sky
 
+from .._arrays import FloatArray
 from ..errors import InvalidArgumentError
 from ._inputs import as_vector
 
@@ -31,26 +35,28 @@ class CatalogueMatch:
         Angular separation of the match in arcsec, NaN if none.
     """
 
-    index: np.ndarray
-    separation: np.ndarray
+    index: npt.NDArray[np.int64]
+    separation: FloatArray
 
     @property
-    def matched(self):
+    def matched(self) -> npt.NDArray[np.bool_]:
         """Boolean mask of the measured objects that have a match."""
         return self.index >= 0
 
     @property
-    def measured_index(self):
+    def measured_index(self) -> npt.NDArray[np.intp]:
         """Rows of the measured catalogue that have a match."""
         return np.flatnonzero(self.index >= 0)
 
     @property
-    def true_index(self):
+    def true_index(self) -> npt.NDArray[np.int64]:
         """Rows of the true catalogue matched to :attr:`measured_index`, in the same order."""
         return self.index[self.index >= 0]
 
 
-def match_catalogues(ra, dec, ra_true, dec_true, max_separation=MATCH_RADIUS):
+def match_catalogues(ra: npt.ArrayLike, dec: npt.ArrayLike, ra_true: npt.ArrayLike,
+                     dec_true: npt.ArrayLike, max_separation: float = MATCH_RADIUS,
+                     ) -> CatalogueMatch:
     """Match measured positions to true positions, one to one, within `max_separation`.
 
     All pairs closer than `max_separation` are found with a KD-tree (astropy

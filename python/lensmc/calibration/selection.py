@@ -7,11 +7,15 @@ N_¬g (false positives: stars called galaxies) and N_¬s (false negatives: galax
 stars).
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import Optional, Tuple
 
 import numpy as np
+import numpy.typing as npt
 
-from .._arrays import to_array
+from .._arrays import FloatArray, to_array
 from ..errors import InvalidArgumentError
 from ._inputs import as_vector
 
@@ -22,7 +26,7 @@ __all__ = ["STAR_GALAXY_THRESHOLD", "ROCCurve", "StarGalaxyMetrics", "roc_curve"
 STAR_GALAXY_THRESHOLD = 0.15
 
 
-def _ratio(numerator, denominator):
+def _ratio(numerator: float, denominator: float) -> float:
     # An empty class leaves the rate undefined: NaN rather than a misleading 0 or 1.
     return numerator / denominator if denominator > 0 else float("nan")
 
@@ -52,34 +56,34 @@ class StarGalaxyMetrics:
     threshold: float
 
     @property
-    def tpr(self):
+    def tpr(self) -> float:
         """True positive rate (completeness), N_g / (N_g + N_¬s)."""
         return _ratio(self.n_g, self.n_g + self.n_not_s)
 
     @property
-    def fpr(self):
+    def fpr(self) -> float:
         """False positive rate, N_¬g / (N_¬g + N_s)."""
         return _ratio(self.n_not_g, self.n_not_g + self.n_s)
 
     @property
-    def purity(self):
+    def purity(self) -> float:
         """Fraction of the galaxy sample that are galaxies, N_g / (N_g + N_¬g)."""
         return _ratio(self.n_g, self.n_g + self.n_not_g)
 
     @property
-    def star_fraction(self):
+    def star_fraction(self) -> float:
         """N_s / (N_g + N_s), as the paper defines it (Sect. 4.1, footnote)."""
         return _ratio(self.n_s, self.n_g + self.n_s)
 
     @property
-    def p_galaxy_given_positive(self):
+    def p_galaxy_given_positive(self) -> float:
         """Bayes' p(g|+) = TPR p(g) / (TPR p(g) + FPR p(s)), with p(s) the star fraction."""
         p_s = self.star_fraction
         p_g = 1.0 - p_s
         return _ratio(self.tpr * p_g, self.tpr * p_g + self.fpr * p_s)
 
     @property
-    def p_star_given_positive(self):
+    def p_star_given_positive(self) -> float:
         """1 - p(g|+): probability that an object classified as a galaxy is a star."""
         return 1.0 - self.p_galaxy_given_positive
 
@@ -96,19 +100,20 @@ class ROCCurve:
         True and false positive rates at each threshold; both are non-increasing.
     """
 
-    thresholds: np.ndarray
-    tpr: np.ndarray
-    fpr: np.ndarray
+    thresholds: FloatArray
+    tpr: FloatArray
+    fpr: FloatArray
 
     @property
-    def auc(self):
+    def auc(self) -> float:
         """Area under the curve (TPR against FPR), by the trapezoidal rule."""
         # Rates fall with the threshold, so reverse to integrate over increasing FPR.
         fpr, tpr = self.fpr[::-1], self.tpr[::-1]
         return float(np.sum(np.diff(fpr) * 0.5 * (tpr[1:] + tpr[:-1])))
 
 
-def _inputs(size, is_star):
+def _inputs(size: npt.ArrayLike, is_star: npt.ArrayLike,
+            ) -> Tuple[FloatArray, npt.NDArray[np.bool_]]:
     size = as_vector(size, "size")
     flag = to_array(is_star, "is_star")
     if flag.ndim != 1 or len(flag) != len(size):
@@ -122,7 +127,8 @@ def _inputs(size, is_star):
     return size, flag.astype(bool)
 
 
-def star_galaxy_metrics(size, is_star, threshold=STAR_GALAXY_THRESHOLD):
+def star_galaxy_metrics(size: npt.ArrayLike, is_star: npt.ArrayLike,
+                        threshold: float = STAR_GALAXY_THRESHOLD) -> StarGalaxyMetrics:
     """Score the classification 'galaxy if size > threshold' against the true type.
 
     Parameters
@@ -149,7 +155,8 @@ def star_galaxy_metrics(size, is_star, threshold=STAR_GALAXY_THRESHOLD):
     )
 
 
-def roc_curve(size, is_star, thresholds=None):
+def roc_curve(size: npt.ArrayLike, is_star: npt.ArrayLike,
+              thresholds: Optional[npt.ArrayLike] = None) -> ROCCurve:
     """TPR and FPR of the size classification as the threshold varies.
 
     Parameters

@@ -9,7 +9,7 @@ can be repeated from the ``config.json`` it writes.
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 from ..errors import InvalidArgumentError
 
@@ -30,12 +30,13 @@ STAMP_SPAN_IN_RE = 18.0
 ARCSEC_PER_RADIAN = 206264.80624709636
 
 
-def _require(condition, name, message):
+def _require(condition: object, name: str, message: str) -> None:
     if not condition:
         raise InvalidArgumentError(f"{name}: {message}")
 
 
-def _require_range(value, name, low=None, high=None):
+def _require_range(value: Sequence[float], name: str, low: Optional[float] = None,
+                   high: Optional[float] = None) -> None:
     """Check an increasing (min, max) pair, optionally within [low, high]."""
     _require(len(value) == 2 and value[0] <= value[1], name, "expected (min, max) with min <= max")
     _require(low is None or value[0] >= low, name, f"minimum must be at least {low}")
@@ -83,7 +84,7 @@ class InstrumentConfig:
     dither: str = "none"
     centre: Tuple[float, float] = (150.0, 2.0)
 
-    def validate(self):
+    def validate(self) -> None:
         for name in ("pixel_scale", "exposure_time", "gain"):
             _require(getattr(self, name) > 0, f"instrument.{name}", "must be positive")
         for name in ("sky_rate", "dark_rate", "read_noise", "bias"):
@@ -139,7 +140,7 @@ class PopulationConfig:
     star_magnitudes: Tuple[float, float] = (18.0, 26.0)
     star_count_slope: float = 0.1
 
-    def validate(self):
+    def validate(self) -> None:
         _require_range(self.galaxy_magnitudes, "population.galaxy_magnitudes")
         _require_range(self.star_magnitudes, "population.star_magnitudes")
         _require_range(self.size_range, "population.size_range", low=1e-3)
@@ -176,7 +177,7 @@ class GalaxyModelConfig:
     disc_truncation: float = 4.5
     bulge_truncation: float = 4.5
 
-    def validate(self):
+    def validate(self) -> None:
         _require(self.renderer in ("lensmc", "galsim"), "galaxy_model.renderer",
                  "must be 'lensmc' or 'galsim'")
         for name in ("bulge_sersic_index", "bulge_size_ratio", "disc_truncation",
@@ -241,7 +242,7 @@ class PSFConfig:
     e1_range: Tuple[float, float] = (-0.007, 0.055)
     e2_range: Tuple[float, float] = (-0.019, 0.043)
 
-    def validate(self):
+    def validate(self) -> None:
         _require(int(self.oversampling) == self.oversampling and self.oversampling >= 1,
                  "psf.oversampling", "must be a positive integer")
         _require(self.size >= 3 and self.size % 2 == 1, "psf.size", "must be odd and at least 3")
@@ -279,7 +280,7 @@ class ShearConfig:
     magnitude: float = 0.02
     n_clones: int = 4
 
-    def validate(self):
+    def validate(self) -> None:
         _require(0 <= self.magnitude < 1, "shear.magnitude", "must be in [0, 1)")
         _require(self.n_clones in (1, 2, 4), "shear.n_clones", "must be 1, 2 or 4")
 
@@ -318,7 +319,7 @@ class LayoutConfig:
     image_size: Optional[int] = None
     border: float = 2.0
 
-    def validate(self):
+    def validate(self) -> None:
         _require(self.kind in ("grid", "random"), "layout.kind", "must be 'grid' or 'random'")
         _require(self.n_galaxies >= 0, "layout.n_galaxies", "must be non-negative")
         _require(self.n_stars is None or self.n_stars >= 0, "layout.n_stars",
@@ -360,7 +361,7 @@ class SimulationConfig:
     layout: LayoutConfig = field(default_factory=LayoutConfig)
     n_patches: int = 1
 
-    def validate(self):
+    def validate(self) -> None:
         """Raise InvalidArgumentError naming the first invalid field."""
         for part in (self.instrument, self.population, self.galaxy_model, self.psf,
                      self.shear, self.layout):
@@ -378,27 +379,27 @@ class SimulationConfig:
             _require(sampling < self.psf.wavelengths[0] * 1e-9 / (2 * self.psf.diameter),
                      "psf.oversampling", "too small to Nyquist-sample the diffraction PSF")
 
-    def to_dict(self):
+    def to_dict(self) -> Dict[str, Any]:
         """The configuration as nested dicts of plain values (JSON-serialisable)."""
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, values):
+    def from_dict(cls, values: Mapping[str, Any]) -> "SimulationConfig":
         """Build from nested dicts as written by :meth:`to_dict`; missing fields keep their
         defaults, unknown ones raise InvalidArgumentError."""
-        values = dict(values)
-        parts = {}
+        remaining = dict(values)
+        parts: Dict[str, Any] = {}
         for item in dataclasses.fields(cls):
-            if item.name not in values:
+            if item.name not in remaining:
                 continue
-            value = values.pop(item.name)
+            value = remaining.pop(item.name)
             parts[item.name] = (_part_from_dict(item.default_factory, item.name, value)
                                 if item.default_factory is not dataclasses.MISSING else value)
-        _require(not values, "config", f"unknown fields {sorted(values)}")
+        _require(not remaining, "config", f"unknown fields {sorted(remaining)}")
         return cls(**parts)
 
 
-def _part_from_dict(part_class, name, values):
+def _part_from_dict(part_class: Any, name: str, values: Mapping[str, Any]) -> Any:
     known = {item.name: item for item in dataclasses.fields(part_class)}
     unknown = set(values) - set(known)
     _require(not unknown, name, f"unknown fields {sorted(unknown)}")

@@ -15,25 +15,29 @@ A patch's files therefore depend only on the seed and the configuration, not on 
 other patches are simulated or in which order, and the same seed gives identical files.
 """
 
+from __future__ import annotations
+
 import json
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List
+from typing import Any, Dict, List, Optional, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
 from astropy.table import Table, vstack
 
+from .._arrays import ComplexArray, FloatArray
 from ..errors import InvalidArgumentError
 from ..rendering import TemplateBank
-from .config import SimulationConfig
+from .config import InstrumentConfig, SimulationConfig
 from .galsim_profiles import GalSimStampRenderer
 from .layout import place_objects
 from .noise import background_adu, background_variance_adu, bias_adu, expose
-from .population import draw_sources
-from .psf_models import diffraction_psf, load_psf
-from .scene import LensMCStampRenderer, paint_exposure, stamp_sizes
+from .population import Sources, draw_sources
+from .psf_models import PSFImage, diffraction_psf, load_psf
+from .scene import LensMCStampRenderer, StampRenderer, paint_exposure, stamp_sizes
 from .shear import random_shear, rotate_ellipticity, shear_ellipticity, sheared_size
 from .wcs import dither_offsets, exposure_wcs, local_jacobians
 from .writer import write_exposure, write_psf, write_truth, write_weight
@@ -41,6 +45,9 @@ from .writer import write_exposure, write_psf, write_truth, write_weight
 __all__ = ["ExposureFiles", "SimulationResult", "simulate_field"]
 
 _SCENE_STREAM, _NOISE_STREAM = 0, 1
+
+#: One exposure's WCS, the objects' pixel positions in it and their local Jacobians.
+_Frame = Tuple[Any, FloatArray, FloatArray, FloatArray]
 
 
 @dataclass
@@ -80,7 +87,9 @@ class SimulationResult:
     truth: Table
 
 
-def simulate_field(config=None, output_dir=".", seed=0, workers=None):
+def simulate_field(config: Optional[SimulationConfig] = None,
+                   output_dir: Union[str, "os.PathLike[str]"] = ".", seed: int = 0,
+                   workers: Optional[int] = None) -> SimulationResult:
     """Simulate patches of Euclid-VIS-like exposures with known shear.
 
     Parameters
@@ -124,43 +133,47 @@ def simulate_field(config=None, output_dir=".", seed=0, workers=None):
         workers = min(8, os.cpu_count() or 1)
     elif not isinstance(workers, (int, np.integer)) or workers < 1:
         raise InvalidArgumentError(f"workers: expected a positive integer, got {workers!r}")
-    output_dir = Path(output_dir)
-    output_dir.mkdir(parents=True, exist_ok=True)
+    directory = Path(output_dir)
+    directory.mkdir(parents=True, exist_ok=True)
     model = config.galaxy_model
     bank = TemplateBank(disc_truncation=model.disc_truncation,
                         bulge_sersic_index=model.bulge_sersic_index,
                         bulge_size_ratio=model.bulge_size_ratio,
                         bulge_truncation=model.bulge_truncation)
-    shared_psf = None
+    shared_psf: Optional[PSFImage] = None
     if config.psf.file is not None:
         shared_psf = load_psf(config.psf.file, config.psf.oversampling)
     elif config.psf.variation == "constant":
         shared_psf = diffraction_psf(config.psf, config.psf.e1, config.psf.e2,
                                      config.instrument.pixel_scale)
-    exposures, psfs, tables = [], [], []
+    exposures: List[ExposureFiles] = []
+    psfs: List[Path] = []
+    tables: List[Table] = []
     first_id = 1
     for patch in range(config.n_patches):
         files, psf_path, table = _simulate_patch(patch, config, seed, bank, shared_psf,
-                                                 output_dir, first_id, workers)
+                                                 directory, first_id, workers)
         exposures += files
         psfs.append(psf_path)
         tables.append(table)
         first_id += len(table)
     truth = vstack(tables, metadata_conflicts="silent")
     truth.meta.update({"SEED": seed, "NPATCH": config.n_patches, "NCLONE": config.shear.n_clones})
-    truth_path = output_dir / "truth.fits"
+    truth_path = directory / "truth.fits"
     write_truth(truth_path, truth)
-    config_path = output_dir / "config.json"
+    config_path = directory / "config.json"
     config_path.write_text(json.dumps({"seed": seed, "config": config.to_dict()}, indent=2,
                                       sort_keys=True) + "\n")
-    return SimulationResult(output_dir, exposures, psfs, truth_path, config_path, truth)
+    return SimulationResult(directory, exposures, psfs, truth_path, config_path, truth)
 
 
-def _rng(seed, *key):
+def _rng(seed: int, *key: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
-def _simulate_patch(patch, config, seed, bank, psf, output_dir, first_id, workers):
+def _simulate_patch(patch: int, config: SimulationConfig, seed: int, bank: TemplateBank,
+                    psf: Optional[PSFImage], output_dir: Path, first_id: int, workers: int,
+                    ) -> Tuple[List[ExposureFiles], Path, Table]:
     """Simulate and write one patch; return its exposure files, PSF path and truth rows."""
     inst, layout = config.instrument, config.layout
     rng = _rng(seed, patch, _SCENE_STREAM)
@@ -178,12 +191,13 @@ def _simulate_patch(patch, config, seed, bank, psf, output_dir, first_id, worker
     dithers = dither_offsets(inst.n_exposures, inst.dither, rng)
 
     ra, dec = exposure_wcs(shape, inst.centre, inst.pixel_scale).wcs_pix2world(x_ref, y_ref, 0)
-    frames = []
+    frames: List[_Frame] = []
     for dither in dithers:
         wcs = exposure_wcs(shape, inst.centre, inst.pixel_scale, dither)
         x, y = wcs.wcs_world2pix(ra, dec, 0)
         frames.append((wcs, x, y, local_jacobians(wcs, x, y)))
 
+    renderer: StampRenderer
     if config.galaxy_model.renderer == "galsim":
         renderer = GalSimStampRenderer(psf, config.galaxy_model, bank.config.bulge_sersic_b)
     else:
@@ -193,7 +207,8 @@ def _simulate_patch(patch, config, seed, bank, psf, output_dir, first_id, worker
 
     galaxy = ~sources.is_star
     electrons = sources.flux * inst.exposure_time
-    jobs, tables = [], []
+    jobs: List[_Job] = []
+    tables: List[Table] = []
     for clone in range(config.shear.n_clones):
         e_int = rotate_ellipticity(sources.e1 + 1j * sources.e2, clone, config.shear.n_clones)
         e_obs = np.where(galaxy, shear_ellipticity(e_int, g), 0.0)
@@ -217,11 +232,17 @@ def _simulate_patch(patch, config, seed, bank, psf, output_dir, first_id, worker
     # in the output.
     workers = 1 if config.galaxy_model.renderer == "galsim" else workers
     with ThreadPoolExecutor(max_workers=workers) as pool:
-        files = list(pool.map(_observe, jobs))
-    return files, psf_path, vstack(tables, metadata_conflicts="silent")
+        written = list(pool.map(_observe, jobs))
+    return written, psf_path, vstack(tables, metadata_conflicts="silent")
 
 
-def _observe(job):
+#: Everything one thread needs to paint, expose and write an exposure.
+_Job = Tuple[ExposureFiles, Dict[str, Any], Tuple[int, int], StampRenderer, _Frame,
+             Tuple[npt.NDArray[np.int_], FloatArray, FloatArray, FloatArray, FloatArray,
+                   FloatArray], InstrumentConfig, np.random.Generator]
+
+
+def _observe(job: _Job) -> ExposureFiles:
     """Paint, expose and write one exposure and its weight map."""
     files, info, shape, renderer, (wcs, x, y, jacobians), objects, inst, rng = job
     sizes, electrons, e1, e2, re, bulge_fraction = objects
@@ -234,8 +255,10 @@ def _observe(job):
     return files
 
 
-def _truth_rows(sources, patch, clone, first_id, ra, dec, frames, g, e_int, e_obs, re, sizes,
-                psf, inst):
+def _truth_rows(sources: Sources, patch: int, clone: int, first_id: int, ra: FloatArray,
+                dec: FloatArray, frames: List[_Frame], g: complex, e_int: ComplexArray,
+                e_obs: ComplexArray, re: FloatArray, sizes: npt.NDArray[np.int_], psf: PSFImage,
+                inst: InstrumentConfig) -> Table:
     n = len(sources)
     table = Table()
     table["OBJECT_ID"] = np.arange(first_id, first_id + n, dtype=np.int64)

@@ -17,9 +17,16 @@ The profiles are the ones our renderer draws, built from GalSim's own Sérsic ta
 GalSim is imported when this renderer is first built, so it stays an optional dependency.
 """
 
+from __future__ import annotations
+
+from typing import Any
+
 import numpy as np
 
+from .._arrays import FloatArray
 from ..errors import InvalidArgumentError
+from .config import GalaxyModelConfig
+from .psf_models import PSFImage
 
 __all__ = ["GalSimStampRenderer"]
 
@@ -41,7 +48,8 @@ class GalSimStampRenderer:
         If GalSim is not installed.
     """
 
-    def __init__(self, psf, galaxy_model, bulge_sersic_b):
+    def __init__(self, psf: PSFImage, galaxy_model: GalaxyModelConfig,
+                 bulge_sersic_b: float) -> None:
         try:
             import galsim
         except ImportError:
@@ -58,21 +66,23 @@ class GalSimStampRenderer:
         # renderer's discrete Fourier transform does, up to ~1e-4 ripple.
         self._interpolant = galsim.Lanczos(11)
 
-    def render(self, n, jacobian, e1, e2, re, du, dv, bulge_fraction):
+    def render(self, n: int, jacobian: FloatArray, e1: float, e2: float, re: float, du: float,
+               dv: float, bulge_fraction: float) -> FloatArray:
         """An n x n unit-flux stamp centred on pixel (n//2, n//2) plus (du, dv) arcsec."""
         galsim = self._galsim
-        jacobian = np.asarray(jacobian, dtype=np.float64)
+        j = np.asarray(jacobian, dtype=np.float64)
         psf = galsim.InterpolatedImage(
             galsim.Image(self._psf.image,
-                         wcs=galsim.JacobianWCS(*(jacobian / self._psf.oversampling).ravel())),
+                         wcs=galsim.JacobianWCS(*(j / self._psf.oversampling).ravel())),
             x_interpolant=self._interpolant, gsparams=self._gsparams)
         profile = self._galaxy(e1, e2, re, bulge_fraction) if re > 0 else galsim.DeltaFunction()
-        image = galsim.ImageD(n, n, wcs=galsim.JacobianWCS(*jacobian.ravel()))
+        image = galsim.ImageD(n, n, wcs=galsim.JacobianWCS(*j.ravel()))
         galsim.Convolve(profile.shift(du, dv), psf, gsparams=self._gsparams).drawImage(
             image=image, method="auto", center=galsim.PositionD(n // 2 + 1, n // 2 + 1))
-        return image.array
+        stamp: FloatArray = image.array
+        return stamp
 
-    def _galaxy(self, e1, e2, re, bulge_fraction):
+    def _galaxy(self, e1: float, e2: float, re: float, bulge_fraction: float) -> Any:
         galsim, model = self._galsim, self._model
         parts = []
         if bulge_fraction < 1.0:

@@ -11,22 +11,35 @@ Two layouts:
   keeping `border` from the edges; close neighbours and blends occur as they would.
 """
 
+from __future__ import annotations
+
 import math
 
+from typing import Tuple
+
 import numpy as np
+import numpy.typing as npt
+
+from .._arrays import FloatArray
+from .config import GalaxyModelConfig, LayoutConfig
 
 __all__ = ["light_radius", "place_objects"]
 
 
-def light_radius(re, galaxy_model, psf_size, oversampling, pixel_scale):
+def light_radius(re: npt.ArrayLike, galaxy_model: GalaxyModelConfig, psf_size: int,
+                 oversampling: int, pixel_scale: float) -> FloatArray:
     """Radius (pixels) beyond which an object adds no light: the larger of the disc's and
     the bulge's truncation radius, plus the PSF image's half-size and half a pixel."""
     truncation = np.maximum(galaxy_model.disc_truncation,
                             galaxy_model.bulge_truncation * galaxy_model.bulge_size_ratio)
-    return (truncation * np.asarray(re) / pixel_scale + (psf_size // 2) / oversampling + 0.5)
+    radius: FloatArray = (truncation * np.asarray(re, dtype=np.float64) / pixel_scale
+                          + (psf_size // 2) / oversampling + 0.5)
+    return radius
 
 
-def place_objects(layout, re, galaxy_model, psf_size, oversampling, pixel_scale, rng):
+def place_objects(layout: LayoutConfig, re: FloatArray, galaxy_model: GalaxyModelConfig,
+                  psf_size: int, oversampling: int, pixel_scale: float,
+                  rng: np.random.Generator) -> Tuple[Tuple[int, int], FloatArray, FloatArray]:
     """Image shape and reference positions of a patch's objects.
 
     Parameters

@@ -18,7 +18,12 @@ own Poisson noise, as weights estimated from real data do, so that the weights d
 depend on the signal being fitted.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
+
+from .config import InstrumentConfig
 
 __all__ = ["background_electrons", "bias_adu", "background_adu", "background_variance_adu",
            "expose"]
@@ -27,28 +32,29 @@ __all__ = ["background_electrons", "bias_adu", "background_adu", "background_var
 DIGITISATION_VARIANCE = 1.0 / 12.0
 
 
-def background_electrons(instrument):
+def background_electrons(instrument: InstrumentConfig) -> float:
     """Expected sky plus dark-current electrons per pixel in one exposure."""
     return (instrument.sky_rate + instrument.dark_rate) * instrument.exposure_time
 
 
-def bias_adu(instrument):
+def bias_adu(instrument: InstrumentConfig) -> float:
     """The bias level in ADU (what the BIAS key records)."""
     return instrument.bias / instrument.gain
 
 
-def background_adu(instrument):
+def background_adu(instrument: InstrumentConfig) -> float:
     """Expected sky plus dark level above the bias, ADU (what the SKY key records)."""
     return background_electrons(instrument) / instrument.gain
 
 
-def background_variance_adu(instrument):
+def background_variance_adu(instrument: InstrumentConfig) -> float:
     """Variance of a pixel without objects, ADU², digitisation included."""
     electrons = background_electrons(instrument) + instrument.read_noise**2
     return electrons / instrument.gain**2 + DIGITISATION_VARIANCE
 
 
-def expose(object_electrons, instrument, rng):
+def expose(object_electrons: npt.NDArray[np.float64], instrument: InstrumentConfig,
+           rng: np.random.Generator) -> npt.NDArray[np.int32]:
     """Turn an expected object image into a digitised exposure.
 
     Parameters

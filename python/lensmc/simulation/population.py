@@ -20,11 +20,17 @@ parameters live in :class:`~.config.PopulationConfig`:
 * Stars have r_e = 0, no bulge and zero ellipticity: point sources.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
+from typing import Tuple
 
 import numpy as np
+import numpy.typing as npt
 
+from .._arrays import ComplexArray, FloatArray
 from ..errors import InvalidArgumentError
+from .config import PopulationConfig
 
 __all__ = ["Sources", "draw_sources", "power_law_magnitudes", "magnitude_to_flux",
            "flux_to_magnitude"]
@@ -50,29 +56,31 @@ class Sources:
     is_star : numpy.ndarray of bool
     """
 
-    magnitude: np.ndarray
-    flux: np.ndarray
-    re: np.ndarray
-    bulge_fraction: np.ndarray
-    e1: np.ndarray
-    e2: np.ndarray
-    is_star: np.ndarray
+    magnitude: FloatArray
+    flux: FloatArray
+    re: FloatArray
+    bulge_fraction: FloatArray
+    e1: FloatArray
+    e2: FloatArray
+    is_star: npt.NDArray[np.bool_]
 
-    def __len__(self):
+    def __len__(self) -> int:
         return len(self.magnitude)
 
 
-def magnitude_to_flux(magnitude, zero_point):
+def magnitude_to_flux(magnitude: npt.ArrayLike, zero_point: float) -> FloatArray:
     """Flux in e-/s of an AB magnitude: 10^{-0.4 (m - ZP)}."""
-    return 10.0 ** (-0.4 * (np.asarray(magnitude, dtype=np.float64) - zero_point))
+    flux: FloatArray = 10.0 ** (-0.4 * (np.asarray(magnitude, dtype=np.float64) - zero_point))
+    return flux
 
 
-def flux_to_magnitude(flux, zero_point):
+def flux_to_magnitude(flux: npt.ArrayLike, zero_point: float) -> FloatArray:
     """AB magnitude of a flux in e-/s: -2.5 log10 F + ZP."""
     return -2.5 * np.log10(np.asarray(flux, dtype=np.float64)) + zero_point
 
 
-def power_law_magnitudes(n, magnitude_range, slope, rng):
+def power_law_magnitudes(n: int, magnitude_range: Tuple[float, float], slope: float,
+                         rng: np.random.Generator) -> FloatArray:
     """Draw `n` magnitudes from dN/dm ∝ 10^{slope m} on `magnitude_range` (see module notes).
 
     Written relative to m_max so that 10^{s m} does not overflow for any realistic m.
@@ -81,11 +89,12 @@ def power_law_magnitudes(n, magnitude_range, slope, rng):
     u = rng.random(n)
     if slope == 0.0 or low == high:
         return low + u * (high - low)
-    ratio = 10.0 ** (slope * (low - high))
+    ratio = float(10.0 ** (slope * (low - high)))
     return high + np.log10(ratio + u * (1.0 - ratio)) / slope
 
 
-def draw_sources(n_galaxies, n_stars, config, zero_point, rng):
+def draw_sources(n_galaxies: int, n_stars: int, config: PopulationConfig, zero_point: float,
+                 rng: np.random.Generator) -> Sources:
     """Draw a patch's galaxies and stars.
 
     Parameters
@@ -120,7 +129,8 @@ def draw_sources(n_galaxies, n_stars, config, zero_point, rng):
     )
 
 
-def _sizes(magnitude, config, rng):
+def _sizes(magnitude: FloatArray, config: PopulationConfig, rng: np.random.Generator,
+           ) -> FloatArray:
     """Log-normal r_e about the size-magnitude relation, truncated to `size_range`."""
     offset = magnitude - config.size_reference_magnitude
     log_median = np.log(config.size_at_reference) + config.size_slope * np.log(10.0) * offset
@@ -137,7 +147,8 @@ def _sizes(magnitude, config, rng):
                                "size-magnitude relation gives")
 
 
-def _ellipticities(n, sigma, e_max, rng):
+def _ellipticities(n: int, sigma: float, e_max: float, rng: np.random.Generator,
+                   ) -> ComplexArray:
     """Complex intrinsic ellipticities: Gaussian components, redrawn until |ε| < e_max."""
     e = np.empty(n, dtype=np.complex128)
     todo = np.arange(n)

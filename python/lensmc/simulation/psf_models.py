@@ -3,7 +3,7 @@
 The built-in model is the diffraction pattern of a telescope with a centrally obscured
 circular aperture and radial spider vanes, averaged over a broad band, and sheared to a
 small ellipticity. For each wavelength λ the far-field amplitude is the Fourier transform
-of the pupil transmission P,
+of the pupil transmission P::
 
     E(θ) = Σ_x P(x) exp(-2πi x·θ / λ),      PSF_λ(θ) = |E(θ)|² / (λ² Σ|P|²) dx² δθ²,
 
@@ -14,9 +14,9 @@ monochromatic PSF integrates to 1 over the whole sky before the image crops its 
 the band average weights every wavelength equally (a flat photon spectrum). The pupil is
 rasterised with 4 × 4 sub-samples per pixel to smooth its edges.
 
-The ellipticity: PSF'(θ) = PSF(Aθ) with the unit-determinant A = [[1-e1, -e2], [-e2,
-1+e1]] / sqrt(1 - |e|²) has elliptical isophotes of ellipticity (a-b)/(a+b) = |e| along the
-phase of e1 + i e2, and is the diffraction pattern of the pupil P(A⁻¹ x): the distorted
+The ellipticity: PSF'(θ) = PSF(Aθ) with the unit-determinant
+``A = [[1-e1, -e2], [-e2, 1+e1]] / sqrt(1 - |e|²)`` has elliptical isophotes of ellipticity
+(a-b)/(a+b) = |e| along the phase of e1 + i e2, and is the diffraction pattern of the pupil P(A⁻¹ x): the distorted
 pupil is rasterised instead of resampling the PSF.
 
 Images are in the pixel frame (x = column, y = row), oversampled by an integer factor,
@@ -24,15 +24,19 @@ odd-sized and centred on the central pixel, normalised to sum 1 and without the 
 response, which is what :class:`lensmc.PSFConvolver` expects.
 """
 
+from __future__ import annotations
+
 from dataclasses import dataclass
-from typing import Optional
+import os
+from typing import Any, Optional, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
 from astropy.io import fits
 
-from .._arrays import as_image
+from .._arrays import FloatArray, as_image
 from ..errors import InvalidArgumentError
-from .config import ARCSEC_PER_RADIAN, STAMP_SIZES
+from .config import ARCSEC_PER_RADIAN, STAMP_SIZES, PSFConfig
 
 __all__ = ["PSFImage", "diffraction_psf", "load_psf", "adaptive_ellipticity"]
 
@@ -60,7 +64,7 @@ class PSFImage:
         The user file's path.
     """
 
-    image: np.ndarray
+    image: FloatArray
     oversampling: int
     e1: float
     e2: float
@@ -70,7 +74,7 @@ class PSFImage:
     source: Optional[str] = None
 
 
-def diffraction_psf(config, e1, e2, pixel_scale):
+def diffraction_psf(config: PSFConfig, e1: float, e2: float, pixel_scale: float) -> PSFImage:
     """The built-in Euclid-like PSF (see the module notes).
 
     Parameters
@@ -107,7 +111,7 @@ def diffraction_psf(config, e1, e2, pixel_scale):
                     model_e1=float(e1), model_e2=float(e2))
 
 
-def load_psf(path, oversampling):
+def load_psf(path: Union[str, os.PathLike[str]], oversampling: int) -> PSFImage:
     """Read a user PSF from the primary HDU of a FITS file.
 
     Parameters
@@ -149,14 +153,15 @@ def load_psf(path, oversampling):
                     source=str(path))
 
 
-def adaptive_ellipticity(image, tolerance=1e-10, max_iterations=500):
+def adaptive_ellipticity(image: FloatArray, tolerance: float = 1e-10,
+                         max_iterations: int = 500) -> Tuple[float, float]:
     """Ellipticity (a-b)/(a+b) of an image from adaptive (elliptical-Gaussian-weighted)
     second moments about its central pixel.
 
     The weight's covariance M is iterated to M = 2 Q, Q the weighted moments, which for a
     Gaussian makes the weight match the image; for any profile with elliptical isophotes
     the fixed point has the isophotes' shape. With χ = (M_xx - M_yy, 2 M_xy) / tr M the
-    ellipticity is ε = χ / (1 + sqrt(1 - |χ|²)).
+    ellipticity is ``ε = χ / (1 + sqrt(1 - |χ|²))``.
 
     Returns
     -------
@@ -164,7 +169,7 @@ def adaptive_ellipticity(image, tolerance=1e-10, max_iterations=500):
         (e1, e2) in the image's pixel frame (x = column, y = row).
     """
     centre = (np.array(image.shape) - 1) / 2.0
-    y, x = np.indices(image.shape, dtype=np.float64)
+    y, x = np.indices(image.shape).astype(np.float64)
     x -= centre[1]
     y -= centre[0]
     moments = np.eye(2) * (image.shape[0] / 8.0) ** 2
@@ -185,12 +190,15 @@ def adaptive_ellipticity(image, tolerance=1e-10, max_iterations=500):
     return float(e[0]), float(e[1])
 
 
-def _distortion(e1, e2):
+def _distortion(e1: float, e2: float) -> FloatArray:
     """The unit-determinant A with PSF'(θ) = PSF(Aθ) of isophote ellipticity (e1, e2)."""
-    return np.array([[1 - e1, -e2], [-e2, 1 + e1]]) / np.sqrt(1 - e1 * e1 - e2 * e2)
+    matrix = np.array([[1 - e1, -e2], [-e2, 1 + e1]], dtype=np.float64)
+    distortion: FloatArray = matrix / np.sqrt(1 - e1 * e1 - e2 * e2)
+    return distortion
 
 
-def _pupil(config, inverse_distortion):
+def _pupil(config: PSFConfig, inverse_distortion: npt.NDArray[np.floating[Any]],
+           ) -> Tuple[FloatArray, float]:
     """Rasterised pupil transmission P(A⁻¹ x) and its sample spacing (m)."""
     # The distorted pupil is stretched by up to the largest singular value of A⁻¹.
     stretch = np.linalg.svd(inverse_distortion, compute_uv=False).max()
@@ -210,4 +218,4 @@ def _pupil(config, inverse_distortion):
         open_ &= ~((along > 0) & (np.abs(across) < config.spider_width / 2.0))
     transmission = open_.reshape(PUPIL_SAMPLES, PUPIL_SUBSAMPLES, PUPIL_SAMPLES,
                                  PUPIL_SUBSAMPLES).mean(axis=(1, 3))
-    return transmission, spacing
+    return transmission, float(spacing)

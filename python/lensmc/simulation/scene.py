@@ -11,21 +11,40 @@ image. Our renderer's stamps are periodic, so the rare light beyond an edge wrap
 and a stamp always holds the whole flux; GalSim's stamps lose that light instead.
 """
 
+from __future__ import annotations
+
 import math
 import threading
+from typing import Dict, Protocol, Sequence
 
 import numpy as np
+import numpy.typing as npt
 
-from ..rendering import GalaxyRenderer, PSFConvolver
+from .._arrays import FloatArray
+from ..rendering import GalaxyRenderer, PSFConvolver, TemplateBank
 from .config import STAMP_SIZES, STAMP_SPAN_IN_RE
+from .psf_models import PSFImage
 
-__all__ = ["stamp_sizes", "LensMCStampRenderer", "paint_exposure"]
+__all__ = ["stamp_sizes", "StampRenderer", "LensMCStampRenderer", "paint_exposure"]
 
 
-def stamp_sizes(re, psf_size, oversampling, pixel_scale):
+class StampRenderer(Protocol):
+    """What :func:`paint_exposure` needs of a renderer (ours or GalSim's)."""
+
+    def render(self, n: int, jacobian: FloatArray, e1: float, e2: float, re: float, du: float,
+               dv: float, bulge_fraction: float) -> FloatArray:
+        """An n x n unit-flux stamp of a galaxy (a point source if re = 0), centred on pixel
+        (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec."""
+        ...
+
+
+def stamp_sizes(re: npt.ArrayLike, psf_size: int, oversampling: int, pixel_scale: float,
+                ) -> npt.NDArray[np.int_]:
     """Stamp side (pixels) for each object of disc scale length `re` (arcsec)."""
-    need = np.maximum(STAMP_SPAN_IN_RE * np.asarray(re) / pixel_scale, psf_size / oversampling)
-    return np.asarray(STAMP_SIZES)[np.searchsorted(STAMP_SIZES, need)]
+    need = np.maximum(STAMP_SPAN_IN_RE * np.asarray(re, dtype=np.float64) / pixel_scale,
+                      psf_size / oversampling)
+    sizes: npt.NDArray[np.int_] = np.asarray(STAMP_SIZES)[np.searchsorted(STAMP_SIZES, need)]
+    return sizes
 
 
 class LensMCStampRenderer:
@@ -45,33 +64,42 @@ class LensMCStampRenderer:
     threads.
     """
 
-    def __init__(self, bank, psf):
+    def __init__(self, bank: TemplateBank, psf: PSFImage) -> None:
         self._bank = bank
         self._psf = psf
-        self._convolvers = {}
+        self._convolvers: Dict[int, PSFConvolver] = {}
         self._lock = threading.Lock()
 
-    def _convolver(self, n):
+    def _convolver(self, n: int) -> PSFConvolver:
         with self._lock:
             if n not in self._convolvers:
                 self._convolvers[n] = PSFConvolver(self._psf.image, stamp_size=n,
                                                    oversampling=self._psf.oversampling)
             return self._convolvers[n]
 
-    def render(self, n, jacobian, e1, e2, re, du, dv, bulge_fraction):
+    def render(self, n: int, jacobian: FloatArray, e1: float, e2: float, re: float, du: float,
+               dv: float, bulge_fraction: float) -> FloatArray:
         """An n x n unit-flux stamp of a galaxy (a point source if re = 0), centred on pixel
         (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec."""
         renderer = GalaxyRenderer(self._bank, self._convolver(n), jacobian=jacobian)
         if re == 0.0 or bulge_fraction == 0.0:
-            return renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="disc")[0]
+            disc, _ = renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="disc")
+            assert disc is not None  # requested
+            return disc
         if bulge_fraction == 1.0:
-            return renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="bulge")[1]
+            _, bulge = renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="bulge")
+            assert bulge is not None  # requested
+            return bulge
         disc, bulge = renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv)
-        return (1.0 - bulge_fraction) * disc + bulge_fraction * bulge
+        assert disc is not None and bulge is not None  # both requested
+        mixed: FloatArray = (1.0 - bulge_fraction) * disc + bulge_fraction * bulge
+        return mixed
 
 
-def paint_exposure(shape, renderer, x, y, jacobians, sizes, electrons, e1, e2, re,
-                   bulge_fraction):
+def paint_exposure(shape: Sequence[int], renderer: StampRenderer, x: FloatArray, y: FloatArray,
+                   jacobians: FloatArray, sizes: npt.NDArray[np.int_], electrons: FloatArray,
+                   e1: FloatArray, e2: FloatArray, re: FloatArray, bulge_fraction: FloatArray,
+                   ) -> FloatArray:
     """The expected object electrons of one exposure.
 
     Parameters
@@ -93,7 +121,7 @@ def paint_exposure(shape, renderer, x, y, jacobians, sizes, electrons, e1, e2, r
     -------
     numpy.ndarray
     """
-    image = np.zeros(shape)
+    image = np.zeros(tuple(shape))
     for i in range(len(x)):
         n = int(sizes[i])
         ix, iy = math.floor(x[i] + 0.5), math.floor(y[i] + 0.5)
@@ -106,7 +134,7 @@ def paint_exposure(shape, renderer, x, y, jacobians, sizes, electrons, e1, e2, r
     return image
 
 
-def _add(image, stamp, x0, y0):
+def _add(image: FloatArray, stamp: FloatArray, x0: int, y0: int) -> None:
     """Add `stamp` with its pixel (0, 0) at image pixel (x0, y0), clipped to the image."""
     n = stamp.shape[0]
     left, bottom = max(0, -x0), max(0, -y0)

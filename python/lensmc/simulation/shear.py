@@ -14,7 +14,12 @@ sqrt(q(ε) / q(ε_s)) with the axis ratio q(ε) = (1 - |ε|) / (1 + |ε|). Apply
 gives back ε.
 """
 
+from __future__ import annotations
+
 import numpy as np
+import numpy.typing as npt
+
+from .._arrays import ComplexArray, FloatArray
 
 __all__ = ["random_shear", "shear_ellipticity", "sheared_size", "rotate_ellipticity"]
 
@@ -24,23 +29,25 @@ __all__ = ["random_shear", "shear_ellipticity", "sheared_size", "rotate_elliptic
 _CLONE_PHASES = {1: (1.0,), 2: (1.0, -1.0), 4: (1.0, 1j, -1.0, -1j)}
 
 
-def random_shear(magnitude, rng):
+def random_shear(magnitude: float, rng: np.random.Generator) -> complex:
     """A complex shear of modulus `magnitude` with a uniformly random orientation."""
-    return magnitude * np.exp(2j * np.pi * rng.random())
+    return complex(magnitude * np.exp(2j * np.pi * rng.random()))
 
 
-def shear_ellipticity(e, g):
+def shear_ellipticity(e: npt.ArrayLike, g: npt.ArrayLike) -> ComplexArray:
     """Apply the shear `g` to ellipticities `e` (complex): (e + g) / (1 + g* e)."""
     e = np.asarray(e, dtype=np.complex128)
-    return (e + g) / (1.0 + np.conj(g) * e)
+    g = np.asarray(g, dtype=np.complex128)
+    result: ComplexArray = (e + g) / (1.0 + np.conj(g) * e)
+    return result
 
 
-def sheared_size(re, e, e_sheared):
+def sheared_size(re: npt.ArrayLike, e: npt.ArrayLike, e_sheared: npt.ArrayLike) -> FloatArray:
     """Semi-major axis after an area-preserving shear turned `e` into `e_sheared`."""
-    return np.asarray(re) * np.sqrt(_axis_ratio(e) / _axis_ratio(e_sheared))
+    return np.asarray(re, dtype=np.float64) * np.sqrt(_axis_ratio(e) / _axis_ratio(e_sheared))
 
 
-def rotate_ellipticity(e, clone, n_clones):
+def rotate_ellipticity(e: npt.ArrayLike, clone: int, n_clones: int) -> ComplexArray:
     """Intrinsic ellipticities `e` (complex) of clone number `clone` out of `n_clones`.
 
     Four clones rotate the galaxies by 0, 45, 90, 135 degrees (the ellipticity phase by 0,
@@ -49,6 +56,6 @@ def rotate_ellipticity(e, clone, n_clones):
     return np.asarray(e, dtype=np.complex128) * _CLONE_PHASES[n_clones][clone]
 
 
-def _axis_ratio(e):
-    modulus = np.abs(e)
+def _axis_ratio(e: npt.ArrayLike) -> FloatArray:
+    modulus = np.abs(np.asarray(e, dtype=np.complex128))
     return (1.0 - modulus) / (1.0 + modulus)

@@ -11,15 +11,23 @@ towards increasing Dec, in arcsec, the frame of :class:`lensmc.GalaxyRenderer`. 
 coordinates here are 0-based with pixel centres at integers.
 """
 
+from __future__ import annotations
+
+from typing import Any, Sequence, Tuple
+
 import numpy as np
+import numpy.typing as npt
 from astropy.wcs import WCS
+
+from .._arrays import FloatArray
 
 from .config import ARCSEC_PER_RADIAN
 
 __all__ = ["exposure_wcs", "dither_offsets", "tangent_plane", "local_jacobians"]
 
 
-def exposure_wcs(shape, centre, pixel_scale, dither=(0.0, 0.0)):
+def exposure_wcs(shape: Sequence[int], centre: Sequence[float], pixel_scale: float,
+                 dither: Sequence[float] = (0.0, 0.0)) -> Any:
     """TAN WCS of an exposure.
 
     Parameters
@@ -48,7 +56,7 @@ def exposure_wcs(shape, centre, pixel_scale, dither=(0.0, 0.0)):
     return wcs
 
 
-def dither_offsets(n_exposures, mode, rng):
+def dither_offsets(n_exposures: int, mode: str, rng: np.random.Generator) -> FloatArray:
     """(dx, dy) pixel dithers: zero for the first exposure and for mode "none"; for
     "subpixel" uniform in [0, 1) for the others. Returns an (n_exposures, 2) array."""
     offsets = np.zeros((n_exposures, 2))
@@ -57,7 +65,8 @@ def dither_offsets(n_exposures, mode, rng):
     return offsets
 
 
-def tangent_plane(ra, dec, ra0, dec0):
+def tangent_plane(ra: npt.ArrayLike, dec: npt.ArrayLike, ra0: npt.ArrayLike,
+                  dec0: npt.ArrayLike) -> Tuple[FloatArray, FloatArray]:
     """Gnomonic projection about (ra0, dec0): (u, v) in arcsec, u towards decreasing RA."""
     ra, dec, ra0, dec0 = (np.radians(np.asarray(a, dtype=np.float64)) for a in (ra, dec, ra0, dec0))
     cos_c = np.sin(dec0) * np.sin(dec) + np.cos(dec0) * np.cos(dec) * np.cos(ra - ra0)
@@ -66,7 +75,8 @@ def tangent_plane(ra, dec, ra0, dec0):
     return -xi * ARCSEC_PER_RADIAN, eta * ARCSEC_PER_RADIAN
 
 
-def local_jacobians(wcs, x, y, step=2.0):
+def local_jacobians(wcs: Any, x: npt.ArrayLike, y: npt.ArrayLike, step: float = 2.0,
+                    ) -> FloatArray:
     """Local Jacobians [[du/dx, du/dy], [dv/dx, dv/dy]] (arcsec/pixel) at pixel positions.
 
     Central differences of the tangent-plane position about each object's own sky
@@ -78,13 +88,13 @@ def local_jacobians(wcs, x, y, step=2.0):
     -------
     numpy.ndarray, shape (n, 2, 2)
     """
-    x = np.asarray(x, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64)
-    ra0, dec0 = wcs.wcs_pix2world(x, y, 0)
-    px = np.concatenate([x + step, x - step, x, x])
-    py = np.concatenate([y, y, y + step, y - step])
+    xs = np.asarray(x, dtype=np.float64)
+    ys = np.asarray(y, dtype=np.float64)
+    ra0, dec0 = wcs.wcs_pix2world(xs, ys, 0)
+    px = np.concatenate([xs + step, xs - step, xs, xs])
+    py = np.concatenate([ys, ys, ys + step, ys - step])
     ra, dec = wcs.wcs_pix2world(px, py, 0)
-    n = len(x)
+    n = len(xs)
     u, v = tangent_plane(ra, dec, np.tile(ra0, 4), np.tile(dec0, 4))
     jacobians = np.empty((n, 2, 2))
     jacobians[:, 0, 0] = (u[:n] - u[n:2 * n]) / (2 * step)

@@ -14,7 +14,10 @@ RDNOISE   read noise, e-
 PIXSCALE  arcsec/pixel
 DITHX/Y   dither of this exposure, pixels (included in CRPIX)
 PSFFILE   the PSF file of this exposure (same directory)
-PATCH, CLONE, EXPNUM, SEED
+PATCH     patch number
+CLONE     clone number within the patch
+EXPNUM    exposure number within the clone
+SEED      the run's seed
 ========  ==================================================================
 
 So e-/s = (ADU - BIAS - SKY) × GAIN / EXPTIME and m = -2.5 log10(e-/s) + MAGZP. Weight maps
@@ -35,19 +38,34 @@ PIXRESP   F: the pixel response is not included
 ========  ==================================================================
 """
 
+from __future__ import annotations
+
+import os
+from typing import Any, Mapping, Union
+
+import numpy as np
+import numpy.typing as npt
 from astropy.io import fits
+from astropy.table import Table
 
 from .. import __version__
+from .config import InstrumentConfig, PSFConfig
+from .psf_models import PSFImage
+
+#: A file path.
+FilePath = Union[str, "os.PathLike[str]"]
 
 __all__ = ["write_exposure", "write_weight", "write_psf", "write_truth"]
 
 
-def _common(header, instrument):
+def _common(header: Any, instrument: InstrumentConfig) -> None:
     header["PIXSCALE"] = (instrument.pixel_scale, "arcsec/pixel")
     header["ORIGIN"] = (f"lensmc {__version__}", "simulated by lensmc.simulation")
 
 
-def write_exposure(path, adu, wcs, instrument, bias, sky, info):
+def write_exposure(path: FilePath, adu: npt.NDArray[np.int32], wcs: Any,
+                   instrument: InstrumentConfig, bias: float, sky: float,
+                   info: Mapping[str, Any]) -> None:
     """Write an exposure.
 
     Parameters
@@ -78,7 +96,8 @@ def write_exposure(path, adu, wcs, instrument, bias, sky, info):
     fits.PrimaryHDU(adu, header=header).writeto(path, overwrite=True)
 
 
-def write_weight(path, weight, wcs, instrument, info):
+def write_weight(path: FilePath, weight: npt.NDArray[np.float64], wcs: Any,
+                 instrument: InstrumentConfig, info: Mapping[str, Any]) -> None:
     """Write a weight map (inverse background variance, ADU^-2) with `info` keys."""
     header = wcs.to_header()
     header["BUNIT"] = ("ADU-2", "inverse variance of the background")
@@ -87,7 +106,8 @@ def write_weight(path, weight, wcs, instrument, info):
     fits.PrimaryHDU(weight.astype("float32"), header=header).writeto(path, overwrite=True)
 
 
-def write_psf(path, psf, instrument, psf_config, patch):
+def write_psf(path: FilePath, psf: PSFImage, instrument: InstrumentConfig, psf_config: PSFConfig,
+              patch: int) -> None:
     """Write a PSFImage with the keys in the module notes."""
     header = fits.Header()
     centre = psf.image.shape[0] // 2
@@ -118,6 +138,6 @@ def write_psf(path, psf, instrument, psf_config, patch):
     fits.PrimaryHDU(psf.image, header=header).writeto(path, overwrite=True)
 
 
-def write_truth(path, table):
+def write_truth(path: FilePath, table: Table) -> None:
     """Write the truth catalogue as a FITS binary table."""
     table.write(path, format="fits", overwrite=True)
