@@ -9,7 +9,7 @@ JOBS ?= 2
 
 .PHONY: test demo system-deps venv install cpp-build cpp-test python-test clean
 
-test: cpp-test typecheck python-test
+test: cpp-test typecheck docs python-test
 
 system-deps:
 	bash scripts/install_system_deps.sh
@@ -34,11 +34,16 @@ cpp-test: cpp-build
 python-test: install
 	cd tests/python && ../../$(VPY) -m pytest -q
 
-.PHONY: typecheck stubs
+.PHONY: typecheck docs stubs
 
 # mypy --strict on python/lensmc; the modules not annotated yet are listed in pyproject.toml.
 typecheck: install
 	$(VPY) -m mypy
+
+# The manual, from the installed package, into build/docs; any warning fails the build.
+# A fresh build (-E) so that warnings of unchanged pages are reported every time.
+docs: install
+	$(VPY) -m sphinx -W --keep-going -q -E -b html docs build/docs
 
 # Regenerate python/lensmc/_core.pyi after a change to the bindings.
 stubs: install
