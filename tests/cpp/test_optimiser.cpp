@@ -185,9 +185,10 @@ TEST(Maximise, DefaultSettingsGetWithinTheirToleranceOfTheMaximum) {
 TEST(Maximise, EvaluationCapsAreHonoured) {
   // Rosenbrock from far away needs thousands of evaluations: every cap below binds. The
   // simplex stage stops exactly at its cap. NLopt's PRAXIS checks its budget only between
-  // line-search steps and overshoots it by up to three evaluations here (every cap from 1 to
-  // 400 was tried): the Powell stage's cap is nominal. Stopping it exactly would change every
-  // stored result, so the overshoot is bounded here rather than fixed.
+  // line-search steps and overshoots it: by at most three evaluations over every cap from 1 to
+  // 400 on this problem (the loop below checks every other cap up to 150). The Powell stage's
+  // cap is nominal; stopping it exactly would change every stored result, so the overshoot
+  // is bounded here rather than fixed.
   constexpr int kPraxisOvershoot = 3;
   const Eigen::VectorXd lower = vec({-2, -1}), upper = vec({2, 3}), step = vec({0.1, 0.1});
   struct Case {
