@@ -7,7 +7,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['ConvolverConfig', 'ExposureStamp', 'FLAGS_VERSION', 'FluxSolution', 'GalaxyParams', 'GalaxyRenderer', 'InvalidArgumentError', 'Jacobian', 'LensMCError', 'Likelihood', 'MEASUREMENT_FLAGS', 'MeasureConfig', 'OptimiserConfig', 'PSFConvolver', 'Prior', 'ProfileConfig', 'SamplerConfig', 'SamplerKind', 'TemplateBank', 'measure_group']
+__all__: list[str] = ['ConvolverConfig', 'EMPTY_MEASUREMENT', 'ExposureStamp', 'FLAGS_VERSION', 'FLAG_TABLE', 'FluxSolution', 'GalaxyParams', 'GalaxyRenderer', 'InvalidArgumentError', 'JOINT_STRIDE', 'Jacobian', 'LensMCError', 'Likelihood', 'MARGINAL_STRIDE', 'MEASUREMENT_RECORD', 'MeasureConfig', 'OptimiserConfig', 'PARAMETER_NAMES', 'PIPELINE_FLAGS_VERSION', 'PSFConvolver', 'Prior', 'ProfileConfig', 'SamplerConfig', 'SamplerKind', 'TemplateBank', 'measure_group']
 class LensMCError(RuntimeError):
     """
     Base class of the errors raised by lensmc.
@@ -16,6 +16,444 @@ class InvalidArgumentError(LensMCError, ValueError):
     """
     An argument is invalid; the message names it. Also a ValueError.
     """
+class SamplerKind:
+    """
+    The MCMC algorithm of a SamplerConfig.
+    
+    Members:
+    
+      tempered_metropolis
+    
+      affine_ensemble
+    
+      parallel_tempering
+    """
+    __members__: typing.ClassVar[dict[str, SamplerKind]]
+    affine_ensemble: typing.ClassVar[SamplerKind]
+    parallel_tempering: typing.ClassVar[SamplerKind]
+    tempered_metropolis: typing.ClassVar[SamplerKind]
+    @typing.overload
+    def __eq__(self, other: SamplerKind) -> bool:
+        ...
+    @typing.overload
+    def __eq__(self, other: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> int:
+        ...
+    def __hash__(self) -> int:
+        ...
+    def __index__(self) -> int:
+        ...
+    def __init__(self, value: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    def __int__(self) -> int:
+        ...
+    @typing.overload
+    def __ne__(self, other: SamplerKind) -> bool:
+        ...
+    @typing.overload
+    def __ne__(self, other: typing.Any) -> bool:
+        ...
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, state: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    def __str__(self) -> str:
+        ...
+    @property
+    def name(self) -> str:
+        ...
+    @property
+    def value(self) -> int:
+        ...
+class Prior:
+    """
+    Bounds of the flat prior; the paper's defaults.
+    """
+    FIELDS: typing.ClassVar[tuple] = (('e_max', 'float', 'Bound on the ellipticity modulus: |e| < e_max.'), ('re_min', 'float', 'Smallest disc scale length r_e (arcsec).'), ('re_max', 'float', 'Largest disc scale length r_e (arcsec).'), ('offset_max', 'float', 'Bound on each position offset: |du|, |dv| <= offset_max (arcsec).'), ('flux_min', 'float', 'Lower bound on each component flux in joint (group) fits, in data units.'))
+    def __getstate__(self) -> dict:
+        ...
+    def __init__(self) -> None:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def validate(self) -> None:
+        """
+        Raise InvalidArgumentError naming the first field that is out of range.
+        """
+    @property
+    def e_max(self) -> float:
+        """
+        Bound on the ellipticity modulus: |e| < e_max.
+        """
+    @e_max.setter
+    def e_max(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def flux_min(self) -> float:
+        """
+        Lower bound on each component flux in joint (group) fits, in data units.
+        """
+    @flux_min.setter
+    def flux_min(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def offset_max(self) -> float:
+        """
+        Bound on each position offset: |du|, |dv| <= offset_max (arcsec).
+        """
+    @offset_max.setter
+    def offset_max(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def re_max(self) -> float:
+        """
+        Largest disc scale length r_e (arcsec).
+        """
+    @re_max.setter
+    def re_max(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def re_min(self) -> float:
+        """
+        Smallest disc scale length r_e (arcsec).
+        """
+    @re_min.setter
+    def re_min(self, arg1: typing.Any) -> None:
+        ...
+class OptimiserConfig:
+    """
+    Settings of the two-stage pre-optimisation.
+    """
+    FIELDS: typing.ClassVar[tuple] = (('powell_evaluations', 'int', 'Evaluations allowed to the Powell stage (per object); 0 skips it.'), ('simplex_evaluations', 'int', 'Evaluations allowed to the simplex stage (per object); 0 skips it.'), ('tolerance', 'float', 'The simplex stops when a step changes ln L by less than this (absolute).'), ('simplex_restarts', 'int', 'Restarts of the simplex from its best point while a run still improves ln L by more than 10 x tolerance.'))
+    def __getstate__(self) -> dict:
+        ...
+    def __init__(self) -> None:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def validate(self) -> None:
+        """
+        Raise InvalidArgumentError naming the first field that is out of range.
+        """
+    @property
+    def powell_evaluations(self) -> int:
+        """
+        Evaluations allowed to the Powell stage (per object); 0 skips it.
+        """
+    @powell_evaluations.setter
+    def powell_evaluations(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def simplex_evaluations(self) -> int:
+        """
+        Evaluations allowed to the simplex stage (per object); 0 skips it.
+        """
+    @simplex_evaluations.setter
+    def simplex_evaluations(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def simplex_restarts(self) -> int:
+        """
+        Restarts of the simplex from its best point while a run still improves ln L by more than 10 x tolerance.
+        """
+    @simplex_restarts.setter
+    def simplex_restarts(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def tolerance(self) -> float:
+        """
+        The simplex stops when a step changes ln L by less than this (absolute).
+        """
+    @tolerance.setter
+    def tolerance(self, arg1: typing.Any) -> None:
+        ...
+class SamplerConfig:
+    """
+    Settings of the MCMC sampler; the paper's defaults.
+    """
+    FIELDS: typing.ClassVar[tuple] = (('kind', 'SamplerKind', "The algorithm: tempered_metropolis (the paper's), affine_ensemble or parallel_tempering."), ('burn_in', 'int', 'Burn-in steps, discarded.'), ('samples', 'int', 'Kept samples after burn-in, at temperature 1 (at least 2).'), ('heat', 'float', 'Heat factor f_heat of the burn-in temperature T_t = 10^(f_heat (1 - t / t_cool)); 0 switches tempering off.'), ('cool_steps', 'int', 'Step t_cool at which the burn-in temperature reaches 1; at most burn_in.'), ('restart_after_cooling', 'bool', 'At t_cool, move the chain to the best point seen so far.'), ('adapt_every', 'int', 'Re-estimate the proposal covariance after every this many burn-in steps (>= 2).'), ('initial_scale', 'float', 'Standard deviation of the initial diagonal Gaussian proposal, every parameter.'), ('initial_scales', 'vector', 'If not empty, per-parameter initial proposal standard deviations (one per parameter), used instead of initial_scale.'), ('initial_covariance', 'matrix', 'If not empty, the initial proposal covariance (symmetric positive definite, one row per parameter).'), ('initial_covariance_weight', 'float', 'Weight of initial_covariance in each re-estimated proposal covariance; 1 keeps the initial proposal throughout.'), ('proposal_scale', 'float', 'The re-estimated covariance is multiplied by proposal_scale^2 / (parameters).'), ('min_scale_fraction', 'float', "Floor on each parameter's proposal standard deviation, as a fraction of its initial one."), ('ensemble_walkers', 'int', 'affine_ensemble: number of walkers; 0 means 2 x parameters + 2.'), ('ensemble_stretch', 'float', 'affine_ensemble: stretch-move scale a > 1.'), ('pt_temperatures', 'int', 'parallel_tempering: rungs of the temperature ladder, the first at T = 1.'), ('pt_ladder_ratio', 'float', 'parallel_tempering: ratio of neighbouring temperatures of the geometric ladder.'), ('pt_swap_interval', 'int', 'parallel_tempering: attempt swaps of neighbouring rungs every this many sweeps.'), ('keep_chain', 'bool', 'Return the kept chain and its log-likelihoods (statistics are always computed).'))
+    def __getstate__(self) -> dict:
+        ...
+    def __init__(self) -> None:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def validate(self) -> None:
+        """
+        Raise InvalidArgumentError naming the first field that is out of range.
+        """
+    @property
+    def adapt_every(self) -> int:
+        """
+        Re-estimate the proposal covariance after every this many burn-in steps (>= 2).
+        """
+    @adapt_every.setter
+    def adapt_every(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def burn_in(self) -> int:
+        """
+        Burn-in steps, discarded.
+        """
+    @burn_in.setter
+    def burn_in(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def cool_steps(self) -> int:
+        """
+        Step t_cool at which the burn-in temperature reaches 1; at most burn_in.
+        """
+    @cool_steps.setter
+    def cool_steps(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def ensemble_stretch(self) -> float:
+        """
+        affine_ensemble: stretch-move scale a > 1.
+        """
+    @ensemble_stretch.setter
+    def ensemble_stretch(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def ensemble_walkers(self) -> int:
+        """
+        affine_ensemble: number of walkers; 0 means 2 x parameters + 2.
+        """
+    @ensemble_walkers.setter
+    def ensemble_walkers(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def heat(self) -> float:
+        """
+        Heat factor f_heat of the burn-in temperature T_t = 10^(f_heat (1 - t / t_cool)); 0 switches tempering off.
+        """
+    @heat.setter
+    def heat(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def initial_covariance(self) -> numpy.ndarray:
+        """
+        If not empty, the initial proposal covariance (symmetric positive definite, one row per parameter).
+        """
+    @initial_covariance.setter
+    def initial_covariance(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def initial_covariance_weight(self) -> float:
+        """
+        Weight of initial_covariance in each re-estimated proposal covariance; 1 keeps the initial proposal throughout.
+        """
+    @initial_covariance_weight.setter
+    def initial_covariance_weight(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def initial_scale(self) -> float:
+        """
+        Standard deviation of the initial diagonal Gaussian proposal, every parameter.
+        """
+    @initial_scale.setter
+    def initial_scale(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def initial_scales(self) -> numpy.ndarray:
+        """
+        If not empty, per-parameter initial proposal standard deviations (one per parameter), used instead of initial_scale.
+        """
+    @initial_scales.setter
+    def initial_scales(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def keep_chain(self) -> bool:
+        """
+        Return the kept chain and its log-likelihoods (statistics are always computed).
+        """
+    @keep_chain.setter
+    def keep_chain(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def kind(self) -> SamplerKind:
+        """
+        The algorithm: tempered_metropolis (the paper's), affine_ensemble or parallel_tempering.
+        """
+    @kind.setter
+    def kind(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def min_scale_fraction(self) -> float:
+        """
+        Floor on each parameter's proposal standard deviation, as a fraction of its initial one.
+        """
+    @min_scale_fraction.setter
+    def min_scale_fraction(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def proposal_scale(self) -> float:
+        """
+        The re-estimated covariance is multiplied by proposal_scale^2 / (parameters).
+        """
+    @proposal_scale.setter
+    def proposal_scale(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def pt_ladder_ratio(self) -> float:
+        """
+        parallel_tempering: ratio of neighbouring temperatures of the geometric ladder.
+        """
+    @pt_ladder_ratio.setter
+    def pt_ladder_ratio(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def pt_swap_interval(self) -> int:
+        """
+        parallel_tempering: attempt swaps of neighbouring rungs every this many sweeps.
+        """
+    @pt_swap_interval.setter
+    def pt_swap_interval(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def pt_temperatures(self) -> int:
+        """
+        parallel_tempering: rungs of the temperature ladder, the first at T = 1.
+        """
+    @pt_temperatures.setter
+    def pt_temperatures(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def restart_after_cooling(self) -> bool:
+        """
+        At t_cool, move the chain to the best point seen so far.
+        """
+    @restart_after_cooling.setter
+    def restart_after_cooling(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def samples(self) -> int:
+        """
+        Kept samples after burn-in, at temperature 1 (at least 2).
+        """
+    @samples.setter
+    def samples(self, arg1: typing.Any) -> None:
+        ...
+class MeasureConfig:
+    """
+    Everything that controls a measurement; defaults from the paper.
+    """
+    FIELDS: typing.ClassVar[tuple] = (('prior', 'Prior', "The flat prior's bounds (a Prior)."), ('optimiser', 'OptimiserConfig', 'The pre-optimisation settings (an OptimiserConfig).'), ('sampler', 'SamplerConfig', 'The MCMC settings (a SamplerConfig).'), ('map_only', 'bool', 'Skip the MCMC: report the optimum (MAP) as the estimate, with its Laplace covariance.'), ('initial_re', 'float', 'Start of the pre-optimisation: a circular galaxy of this r_e (arcsec) at the nominal position.'), ('shape_noise', 'float', 'sigma_e of the shear weight 1 / (C_e + sigma_e^2).'), ('star_size_cut', 'float', 'Star/galaxy separation: the weight is 0 unless r_e exceeds this (arcsec).'), ('kids_e_max', 'float', 'e_max of the KiDS (lensfit) weight variant.'), ('ftest_alpha', 'float', 'F-test significance: BAD_FIT when the p-value is below it.'), ('min_acceptance', 'float', 'LOW_ACCEPTANCE below this kept-phase acceptance rate.'), ('resolve_bulge_mode', 'bool', 'Look for the bulge-only mode that mimics a smaller disc and prefer the disc (single objects, n_b = 1 bulge).'), ('keep_chain', 'bool', 'Keep the MCMC chain in the result.'), ('seed', 'int', "Run seed; each group's random stream comes from (seed, first object id)."))
+    def __getstate__(self) -> dict:
+        ...
+    def __init__(self) -> None:
+        ...
+    def __setstate__(self, arg0: dict) -> None:
+        ...
+    def validate(self) -> None:
+        """
+        Raise InvalidArgumentError naming the first field that is out of range.
+        """
+    @property
+    def ftest_alpha(self) -> float:
+        """
+        F-test significance: BAD_FIT when the p-value is below it.
+        """
+    @ftest_alpha.setter
+    def ftest_alpha(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def initial_re(self) -> float:
+        """
+        Start of the pre-optimisation: a circular galaxy of this r_e (arcsec) at the nominal position.
+        """
+    @initial_re.setter
+    def initial_re(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def keep_chain(self) -> bool:
+        """
+        Keep the MCMC chain in the result.
+        """
+    @keep_chain.setter
+    def keep_chain(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def kids_e_max(self) -> float:
+        """
+        e_max of the KiDS (lensfit) weight variant.
+        """
+    @kids_e_max.setter
+    def kids_e_max(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def map_only(self) -> bool:
+        """
+        Skip the MCMC: report the optimum (MAP) as the estimate, with its Laplace covariance.
+        """
+    @map_only.setter
+    def map_only(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def min_acceptance(self) -> float:
+        """
+        LOW_ACCEPTANCE below this kept-phase acceptance rate.
+        """
+    @min_acceptance.setter
+    def min_acceptance(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def optimiser(self) -> OptimiserConfig:
+        """
+        The pre-optimisation settings (an OptimiserConfig).
+        """
+    @optimiser.setter
+    def optimiser(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def prior(self) -> Prior:
+        """
+        The flat prior's bounds (a Prior).
+        """
+    @prior.setter
+    def prior(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def resolve_bulge_mode(self) -> bool:
+        """
+        Look for the bulge-only mode that mimics a smaller disc and prefer the disc (single objects, n_b = 1 bulge).
+        """
+    @resolve_bulge_mode.setter
+    def resolve_bulge_mode(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def sampler(self) -> SamplerConfig:
+        """
+        The MCMC settings (a SamplerConfig).
+        """
+    @sampler.setter
+    def sampler(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def seed(self) -> int:
+        """
+        Run seed; each group's random stream comes from (seed, first object id).
+        """
+    @seed.setter
+    def seed(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def shape_noise(self) -> float:
+        """
+        sigma_e of the shear weight 1 / (C_e + sigma_e^2).
+        """
+    @shape_noise.setter
+    def shape_noise(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def star_size_cut(self) -> float:
+        """
+        Star/galaxy separation: the weight is 0 unless r_e exceeds this (arcsec).
+        """
+    @star_size_cut.setter
+    def star_size_cut(self, arg1: typing.Any) -> None:
+        ...
 class ProfileConfig:
     def __init__(self) -> None:
         ...
@@ -180,41 +618,6 @@ class GalaxyRenderer:
     @property
     def stamp_size(self) -> int:
         ...
-class Prior:
-    def __init__(self) -> None:
-        ...
-    def validate(self) -> None:
-        ...
-    @property
-    def e_max(self) -> float:
-        ...
-    @e_max.setter
-    def e_max(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def flux_min(self) -> float:
-        ...
-    @flux_min.setter
-    def flux_min(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def offset_max(self) -> float:
-        ...
-    @offset_max.setter
-    def offset_max(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def re_max(self) -> float:
-        ...
-    @re_max.setter
-    def re_max(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def re_min(self) -> float:
-        ...
-    @re_min.setter
-    def re_min(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
 class ExposureStamp:
     def __init__(self, data: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], weight: typing.Annotated[numpy.typing.ArrayLike, numpy.float64], convolver: PSFConvolver, jacobian: Jacobian, positions: collections.abc.Sequence[typing.Annotated[collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], "FixedSize(2)"]], astrometric_du: typing.SupportsFloat | typing.SupportsIndex = 0.0, astrometric_dv: typing.SupportsFloat | typing.SupportsIndex = 0.0) -> None:
         ...
@@ -237,6 +640,10 @@ class Likelihood:
         """
         Flux-marginalised ln L of a single object and its flux solution.
         """
+    def model(self, params: collections.abc.Sequence[GalaxyParams], fluxes: collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], exposure: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
+        """
+        The model of all objects in one exposure's stamp (N x N), as the fit sees it.
+        """
     @property
     def data_chi2(self) -> float:
         ...
@@ -249,219 +656,16 @@ class Likelihood:
     @property
     def unmasked_pixels(self) -> int:
         ...
-class SamplerKind:
-    """
-    Members:
-    
-      tempered_metropolis
-    
-      affine_ensemble
-    
-      parallel_tempering
-    """
-    __members__: typing.ClassVar[dict[str, SamplerKind]]
-    affine_ensemble: typing.ClassVar[SamplerKind]
-    parallel_tempering: typing.ClassVar[SamplerKind]
-    tempered_metropolis: typing.ClassVar[SamplerKind]
-    @typing.overload
-    def __eq__(self, other: SamplerKind) -> bool:
-        ...
-    @typing.overload
-    def __eq__(self, other: typing.Any) -> bool:
-        ...
-    def __getstate__(self) -> int:
-        ...
-    def __hash__(self) -> int:
-        ...
-    def __index__(self) -> int:
-        ...
-    def __init__(self, value: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    def __int__(self) -> int:
-        ...
-    @typing.overload
-    def __ne__(self, other: SamplerKind) -> bool:
-        ...
-    @typing.overload
-    def __ne__(self, other: typing.Any) -> bool:
-        ...
-    def __repr__(self) -> str:
-        ...
-    def __setstate__(self, state: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    def __str__(self) -> str:
-        ...
-    @property
-    def name(self) -> str:
-        ...
-    @property
-    def value(self) -> int:
-        ...
-class SamplerConfig:
-    kind: SamplerKind
-    restart_after_cooling: bool
-    def __init__(self) -> None:
-        ...
-    def validate(self) -> None:
-        ...
-    @property
-    def adapt_every(self) -> int:
-        ...
-    @adapt_every.setter
-    def adapt_every(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def burn_in(self) -> int:
-        ...
-    @burn_in.setter
-    def burn_in(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def cool_steps(self) -> int:
-        ...
-    @cool_steps.setter
-    def cool_steps(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def ensemble_stretch(self) -> float:
-        ...
-    @ensemble_stretch.setter
-    def ensemble_stretch(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def ensemble_walkers(self) -> int:
-        ...
-    @ensemble_walkers.setter
-    def ensemble_walkers(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def heat(self) -> float:
-        ...
-    @heat.setter
-    def heat(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def initial_scale(self) -> float:
-        ...
-    @initial_scale.setter
-    def initial_scale(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def proposal_scale(self) -> float:
-        ...
-    @proposal_scale.setter
-    def proposal_scale(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def pt_ladder_ratio(self) -> float:
-        ...
-    @pt_ladder_ratio.setter
-    def pt_ladder_ratio(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def pt_swap_interval(self) -> int:
-        ...
-    @pt_swap_interval.setter
-    def pt_swap_interval(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def pt_temperatures(self) -> int:
-        ...
-    @pt_temperatures.setter
-    def pt_temperatures(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def samples(self) -> int:
-        ...
-    @samples.setter
-    def samples(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-class OptimiserConfig:
-    def __init__(self) -> None:
-        ...
-    def validate(self) -> None:
-        ...
-    @property
-    def powell_evaluations(self) -> int:
-        ...
-    @powell_evaluations.setter
-    def powell_evaluations(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def simplex_evaluations(self) -> int:
-        ...
-    @simplex_evaluations.setter
-    def simplex_evaluations(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def simplex_restarts(self) -> int:
-        ...
-    @simplex_restarts.setter
-    def simplex_restarts(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def tolerance(self) -> float:
-        ...
-    @tolerance.setter
-    def tolerance(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-class MeasureConfig:
-    keep_chain: bool
-    map_only: bool
-    optimiser: OptimiserConfig
-    prior: Prior
-    resolve_bulge_mode: bool
-    sampler: SamplerConfig
-    def __init__(self) -> None:
-        ...
-    def validate(self) -> None:
-        ...
-    @property
-    def ftest_alpha(self) -> float:
-        ...
-    @ftest_alpha.setter
-    def ftest_alpha(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def initial_re(self) -> float:
-        ...
-    @initial_re.setter
-    def initial_re(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def kids_e_max(self) -> float:
-        ...
-    @kids_e_max.setter
-    def kids_e_max(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def min_acceptance(self) -> float:
-        ...
-    @min_acceptance.setter
-    def min_acceptance(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def seed(self) -> int:
-        ...
-    @seed.setter
-    def seed(self, arg0: typing.SupportsInt | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def shape_noise(self) -> float:
-        ...
-    @shape_noise.setter
-    def shape_noise(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
-    @property
-    def star_size_cut(self) -> float:
-        ...
-    @star_size_cut.setter
-    def star_size_cut(self, arg0: typing.SupportsFloat | typing.SupportsIndex) -> None:
-        ...
 def measure_group(likelihood: Likelihood, ids: collections.abc.Sequence[typing.SupportsInt | typing.SupportsIndex], config: MeasureConfig) -> list[dict[str, typing.Any]]:
     """
     Measure one object group; returns one dict per object.
     """
+EMPTY_MEASUREMENT: dict
 FLAGS_VERSION: int
-MEASUREMENT_FLAGS: dict[str, int]
+FLAG_TABLE: tuple = ({'name': 'NO_DATA', 'bit': 1, 'owner': 'engine', 'description': 'no pixel with positive weight: nothing measured'}, {'name': 'OPTIMISER_FAILED', 'bit': 2, 'owner': 'engine', 'description': 'pre-optimisation found no finite likelihood'}, {'name': 'SAMPLER_FAILED', 'bit': 4, 'owner': 'engine', 'description': 'the MCMC reported a failure'}, {'name': 'LOW_ACCEPTANCE', 'bit': 8, 'owner': 'engine', 'description': 'kept-phase acceptance rate below min_acceptance'}, {'name': 'BAD_FIT', 'bit': 16, 'owner': 'engine', 'description': 'F-test: residual chi^2 inconsistent with the background'}, {'name': 'NO_BACKGROUND', 'bit': 32, 'owner': 'engine', 'description': 'too few background pixels for the F-test'}, {'name': 'AT_PRIOR_BOUND', 'bit': 64, 'owner': 'engine', 'description': 'the estimate sits on a prior bound'}, {'name': 'BULGE_MODE_SWAPPED', 'bit': 128, 'owner': 'engine', 'description': 'information: the degenerate bulge-only fit was replaced by the disc'}, {'name': 'NON_FINITE', 'bit': 256, 'owner': 'engine', 'description': 'a non-finite estimate was replaced by NaN'}, {'name': 'NO_COVARIANCE', 'bit': 512, 'owner': 'engine', 'description': 'no ellipticity covariance (MAP mode: the Laplace approximation failed)'}, {'name': 'OFF_IMAGE', 'bit': 65536, 'owner': 'pipeline', 'description': 'no exposure covers the position (or it is not finite)'}, {'name': 'GROUP_TOO_LARGE', 'bit': 131072, 'owner': 'pipeline', 'description': 'the group exceeded max_group_size: measured alone, neighbours masked'}, {'name': 'MEASUREMENT_ERROR', 'bit': 262144, 'owner': 'pipeline', 'description': 'the engine raised an error; see the log'}, {'name': 'PARTIAL_COVERAGE', 'bit': 524288, 'owner': 'pipeline', 'description': 'some exposures had no usable stamp'}, {'name': 'NO_FLUX', 'bit': 1048576, 'owner': 'pipeline', 'description': 'fitted flux <= 0: MAGNITUDE is NaN'})
+JOINT_STRIDE: int = 7
+MARGINAL_STRIDE: int = 5
+MEASUREMENT_RECORD: tuple = ({'key': 'id', 'column': '', 'dtype': 'u8', 'unit': '', 'description': "engine id of the object (seeds the group's stream)", 'owner': 'engine', 'kind': 'structured'}, {'key': '', 'column': 'OBJECT_ID', 'dtype': 'i8', 'unit': '', 'description': 'input object id', 'owner': 'pipeline', 'kind': 'integer'}, {'key': '', 'column': 'GROUP_ID', 'dtype': 'i8', 'unit': '', 'description': 'friend-of-friend group', 'owner': 'pipeline', 'kind': 'integer'}, {'key': '', 'column': 'GROUP_SIZE', 'dtype': 'i4', 'unit': '', 'description': 'objects in the group', 'owner': 'pipeline', 'kind': 'integer'}, {'key': '', 'column': 'RA', 'dtype': 'f8', 'unit': 'deg', 'description': 'fitted right ascension', 'owner': 'pipeline', 'kind': 'real'}, {'key': '', 'column': 'DEC', 'dtype': 'f8', 'unit': 'deg', 'description': 'fitted declination', 'owner': 'pipeline', 'kind': 'real'}, {'key': 'e1', 'column': 'G1', 'dtype': 'f8', 'unit': '', 'description': 'posterior-mean ellipticity e1 (tangent plane, (-RA, Dec))', 'owner': 'engine', 'kind': 'real'}, {'key': 'e2', 'column': 'G2', 'dtype': 'f8', 'unit': '', 'description': 'posterior-mean ellipticity e2', 'owner': 'engine', 'kind': 'real'}, {'key': 'e_covariance', 'column': '', 'dtype': 'f8', 'unit': '', 'description': '2x2 covariance of (e1, e2) (posterior, or Laplace at the MAP)', 'owner': 'engine', 'kind': 'structured'}, {'key': 'e1_var', 'column': 'E1_VAR', 'dtype': 'f8', 'unit': '', 'description': 'variance of e1', 'owner': 'engine', 'kind': 'real'}, {'key': 'e2_var', 'column': 'E2_VAR', 'dtype': 'f8', 'unit': '', 'description': 'variance of e2', 'owner': 'engine', 'kind': 'real'}, {'key': 'e1e2_covar', 'column': 'E1E2_COVAR', 'dtype': 'f8', 'unit': '', 'description': 'covariance of e1 and e2', 'owner': 'engine', 'kind': 'real'}, {'key': 'e_var', 'column': 'E_VAR', 'dtype': 'f8', 'unit': '', 'description': 'C_e = (C11 + C22) / 2', 'owner': 'engine', 'kind': 'real'}, {'key': 'weight', 'column': 'SHEAR_WEIGHT', 'dtype': 'f8', 'unit': '', 'description': '1 / (C_e + sigma_e^2), 0 for stars (RE <= cut)', 'owner': 'engine', 'kind': 'real'}, {'key': 'weight_kids', 'column': 'SHEAR_WEIGHT_KIDS', 'dtype': 'f8', 'unit': '', 'description': 'lensfit-style weight variant', 'owner': 'engine', 'kind': 'real'}, {'key': 're', 'column': 'RE', 'dtype': 'f8', 'unit': 'arcsec', 'description': 'disc scale length (semi-major)', 'owner': 'engine', 'kind': 'real'}, {'key': 'du', 'column': 'DELTA_RA', 'dtype': 'f8', 'unit': 'arcsec', 'description': 'fitted offset along -RA (u)', 'owner': 'engine', 'kind': 'real'}, {'key': 'dv', 'column': 'DELTA_DEC', 'dtype': 'f8', 'unit': 'arcsec', 'description': 'fitted offset along Dec (v)', 'owner': 'engine', 'kind': 'real'}, {'key': 'flux', 'column': 'FLUX', 'dtype': 'f8', 'unit': '', 'description': 'total flux, e-/s', 'owner': 'engine', 'kind': 'real'}, {'key': 'flux_disc', 'column': 'FLUX_DISC', 'dtype': 'f8', 'unit': '', 'description': 'disc flux, e-/s', 'owner': 'engine', 'kind': 'real'}, {'key': 'flux_bulge', 'column': 'FLUX_BULGE', 'dtype': 'f8', 'unit': '', 'description': 'bulge flux, e-/s', 'owner': 'engine', 'kind': 'real'}, {'key': '', 'column': 'MAGNITUDE', 'dtype': 'f8', 'unit': 'mag', 'description': '-2.5 log10 FLUX + ZP', 'owner': 'pipeline', 'kind': 'real'}, {'key': 'bulge_fraction', 'column': 'BULGE_FRAC', 'dtype': 'f8', 'unit': '', 'description': 'bulge flux fraction', 'owner': 'engine', 'kind': 'real'}, {'key': 'snr', 'column': 'SNR', 'dtype': 'f8', 'unit': '', 'description': 'signal-to-noise ratio of the fitted model', 'owner': 'engine', 'kind': 'real'}, {'key': 'chi2', 'column': '', 'dtype': 'f8', 'unit': '', 'description': 'chi^2 of the group model at the estimate', 'owner': 'engine', 'kind': 'real'}, {'key': 'chi2_reduced', 'column': 'CHI2', 'dtype': 'f8', 'unit': '', 'description': 'chi^2 / dof of the group model', 'owner': 'engine', 'kind': 'real'}, {'key': 'dof', 'column': 'DOF', 'dtype': 'i8', 'unit': '', 'description': 'degrees of freedom', 'owner': 'engine', 'kind': 'integer'}, {'key': 'chi2_background', 'column': '', 'dtype': 'f8', 'unit': '', 'description': 'sum of w d^2 on the background pixels', 'owner': 'engine', 'kind': 'real'}, {'key': 'chi2_background_reduced', 'column': 'CHI2_BKG', 'dtype': 'f8', 'unit': '', 'description': 'background chi^2 / dof', 'owner': 'engine', 'kind': 'real'}, {'key': 'dof_background', 'column': 'DOF_BKG', 'dtype': 'i8', 'unit': '', 'description': 'background degrees of freedom', 'owner': 'engine', 'kind': 'integer'}, {'key': 'ftest_pvalue', 'column': 'GAL_PVALUE', 'dtype': 'f8', 'unit': '', 'description': 'F-test p-value of chi^2 against the background', 'owner': 'engine', 'kind': 'real'}, {'key': 'acceptance', 'column': 'ACCEPTANCE', 'dtype': 'f8', 'unit': '', 'description': 'MCMC acceptance rate', 'owner': 'engine', 'kind': 'real'}, {'key': 'autocorrelation_time', 'column': '', 'dtype': 'f8', 'unit': '', 'description': 'autocorrelation time per sampled parameter (empty: not sampled)', 'owner': 'engine', 'kind': 'structured'}, {'key': 'tau_e1', 'column': 'TAU_E1', 'dtype': 'f8', 'unit': '', 'description': 'autocorrelation time of the e1 chain', 'owner': 'engine', 'kind': 'real'}, {'key': 'tau_e2', 'column': 'TAU_E2', 'dtype': 'f8', 'unit': '', 'description': 'autocorrelation time of the e2 chain', 'owner': 'engine', 'kind': 'real'}, {'key': 'effective_samples', 'column': '', 'dtype': 'f8', 'unit': '', 'description': 'effective sample size per sampled parameter (empty: not sampled)', 'owner': 'engine', 'kind': 'structured'}, {'key': 'ess_e1', 'column': 'ESS_E1', 'dtype': 'f8', 'unit': '', 'description': 'effective sample size of e1', 'owner': 'engine', 'kind': 'real'}, {'key': 'ess_e2', 'column': 'ESS_E2', 'dtype': 'f8', 'unit': '', 'description': 'effective sample size of e2', 'owner': 'engine', 'kind': 'real'}, {'key': 'map', 'column': '', 'dtype': 'f8', 'unit': '', 'description': 'MAP estimate (e1, e2, re, du, dv, flux_disc, flux_bulge)', 'owner': 'engine', 'kind': 'structured'}, {'key': 'e1_map', 'column': 'G1_MAP', 'dtype': 'f8', 'unit': '', 'description': 'maximum-posterior e1', 'owner': 'engine', 'kind': 'real'}, {'key': 'e2_map', 'column': 'G2_MAP', 'dtype': 'f8', 'unit': '', 'description': 'maximum-posterior e2', 'owner': 'engine', 'kind': 'real'}, {'key': 're_map', 'column': 'RE_MAP', 'dtype': 'f8', 'unit': 'arcsec', 'description': 'maximum-posterior RE', 'owner': 'engine', 'kind': 'real'}, {'key': 'likelihood_calls', 'column': 'LIKELIHOOD_CALLS', 'dtype': 'i8', 'unit': '', 'description': 'likelihood evaluations for the group', 'owner': 'engine', 'kind': 'integer'}, {'key': 'optimiser_calls', 'column': '', 'dtype': 'i8', 'unit': '', 'description': 'likelihood evaluations of the pre-optimisation', 'owner': 'engine', 'kind': 'integer'}, {'key': '', 'column': 'NEXP', 'dtype': 'i4', 'unit': '', 'description': 'exposures with a usable stamp', 'owner': 'pipeline', 'kind': 'integer'}, {'key': '', 'column': 'STAMP_SIZE', 'dtype': 'i4', 'unit': 'pixel', 'description': 'side of the stamps', 'owner': 'pipeline', 'kind': 'integer'}, {'key': '', 'column': 'UNMASKED_FRACTION', 'dtype': 'f8', 'unit': '', 'description': 'mean usable fraction of the stamps', 'owner': 'pipeline', 'kind': 'real'}, {'key': 'flags', 'column': '', 'dtype': 'u4', 'unit': '', 'description': 'engine flags (MeasurementFlag bits)', 'owner': 'engine', 'kind': 'integer'}, {'key': '', 'column': 'FIT_FLAGS', 'dtype': 'i8', 'unit': '', 'description': 'bit flags, see the FLAGS header card', 'owner': 'pipeline', 'kind': 'integer'}, {'key': 'chain', 'column': '', 'dtype': 'f8', 'unit': '', 'description': "kept samples of this object's parameters (empty unless kept)", 'owner': 'engine', 'kind': 'structured'})
+PARAMETER_NAMES: tuple = ('e1', 'e2', 're', 'du', 'dv', 'flux_disc', 'flux_bulge')
+PIPELINE_FLAGS_VERSION: int
 __version__: str
