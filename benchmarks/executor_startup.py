@@ -45,7 +45,7 @@ def local_cluster(repeat):
     for k in range(repeat):
         start = time.perf_counter()
         with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster, Client(cluster) as client:
+                          dashboard_address=":0") as cluster, Client(cluster) as client:
             client.gather(client.map(_echo, range(4)))
         print(f"LocalCluster, 2 worker processes, run {k + 1}: "
               f"{time.perf_counter() - start:.2f} s", flush=True)

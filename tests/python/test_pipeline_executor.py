@@ -65,7 +65,7 @@ def bank():
 def client():
     """A real local cluster: 2 worker processes of 1 thread each."""
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, \
+                                  dashboard_address=":0") as cluster, \
             distributed.Client(cluster, set_as_default=False) as c:
         c.wait_for_workers(2, timeout=60)
         yield c

@@ -38,7 +38,7 @@ def test_a_worker_killed_mid_run_costs_no_row_and_duplicates_none(tmp_path):
                                   bank=bank, progress=False)
     path = tmp_path / "run.ckpt"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  dashboard_address=None) as cluster, \
+                                  dashboard_address=":0") as cluster, \
             distributed.Client(cluster, set_as_default=False) as client:
         client.wait_for_workers(2, timeout=60)
         pids = client.run(os.getpid)
