@@ -2,8 +2,14 @@
 directly or through a chain of such neighbours, are measured jointly.
 
 Distances are chords between unit vectors on the sphere, so the grouping is exact anywhere
-on the sky (across RA = 0 and at the poles) and for catalogues of any extent; a k-d tree
-makes it O(n log n).
+on the sky (across RA = 0 and at the poles) and for catalogues of any extent.
+
+Memory and time are linear in the number of objects, whatever their clustering: the unit
+vectors are binned in cubic cells whose diagonal is the linking chord, so every object in a
+cell is a friend of every other one there and a cell is linked as a whole; only pairs of
+neighbouring cells are then tested, in bounded chunks of point pairs (small cells) or by a
+nearest-neighbour query between the two cells (large ones). No list of all object pairs is
+ever built: 10^4 objects at one position are one cell and cost no pair test at all.
 """
 
 import numpy as np
@@ -15,6 +21,16 @@ __all__ = ["friends_of_friends"]
 
 ARCSEC = np.pi / 180.0 / 3600.0
 
+#: Point pairs tested at once between small neighbouring cells (bounds the working memory
+#: to a few tens of MB).
+_PAIR_CHUNK = 1 << 19
+#: Cell pairs with more point pairs than this are tested by a nearest-neighbour query of
+#: the smaller cell against a k-d tree of the larger, O(n log n) instead of O(n^2).
+_LARGE_CELL_PAIR = 1 << 14
+#: Cells are shrunk by this relative margin so that rounding in the binning can never put
+#: two objects farther apart than the linking chord into one cell.
+_CELL_MARGIN = 1e-9
+
 
 def friends_of_friends(ra, dec, r_friend=1.0):
     """Group labels 0..n_groups-1, numbered in order of each group's first member.
@@ -24,7 +40,13 @@ def friends_of_friends(ra, dec, r_friend=1.0):
     ra, dec : array_like
         Positions in degrees; objects with non-finite positions are groups of their own.
     r_friend : float
-        Linking length, arcsec; 0 makes every object its own group.
+        Linking length, arcsec: two objects are friends when the chord between their unit
+        vectors is at most that of an arc of `r_friend`. 0 makes every object its own group.
+
+    Returns
+    -------
+    numpy.ndarray of int64
+        One label per object.
     """
     ra = np.atleast_1d(np.asarray(ra, dtype=float))
     dec = np.atleast_1d(np.asarray(dec, dtype=float))
@@ -33,18 +55,128 @@ def friends_of_friends(ra, dec, r_friend=1.0):
         return np.zeros(0, dtype=np.int64)
     if not r_friend > 0:
         return np.arange(n, dtype=np.int64)
-    good = np.flatnonzero(np.isfinite(ra) & np.isfinite(dec))
+    good = np.isfinite(ra) & np.isfinite(dec)
     a, d = np.radians(ra[good]), np.radians(dec[good])
     xyz = np.column_stack([np.cos(d) * np.cos(a), np.cos(d) * np.sin(a), np.sin(d)])
     chord = 2.0 * np.sin(0.5 * r_friend * ARCSEC)
-    pairs = cKDTree(xyz).query_pairs(chord, output_type="ndarray") if len(good) \
-        else np.zeros((0, 2), dtype=np.int64)
-    pairs = good[pairs] if len(pairs) else np.zeros((0, 2), dtype=np.int64)
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
-    _, labels = connected_components(graph, directed=False)
-    # Renumber by first appearance so labels do not depend on scipy's internal order.
-    _, first = np.unique(labels, return_index=True)
-    order = np.argsort(first)
-    renumber = np.empty_like(order)
-    renumber[order] = np.arange(len(order))
-    return renumber[labels].astype(np.int64)
+    labels = np.empty(n, dtype=np.int64)
+    # Objects without a position are singletons: labels above every component's.
+    labels[~good] = n + np.arange(np.count_nonzero(~good))
+    labels[good] = _components(xyz, chord) if len(xyz) else []
+    # Renumber by first appearance so labels do not depend on the internal order.
+    _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inverse.reshape(-1)]
+
+
+def _components(xyz, chord):
+    """Connected-component label of each point (any numbering) for linking chord `chord`."""
+    side = chord / (np.sqrt(3.0) * (1.0 + _CELL_MARGIN))
+    cells, cell_of, order = _cells(np.floor(xyz / side).astype(np.int64))
+    n_cells = len(cells)
+    counts = np.bincount(cell_of, minlength=n_cells)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    # A friend is less than two cell sides away along each axis (chord < 2 sides), so only
+    # cells within Chebyshev distance 2 can hold friends (Euclidean distance at most 2√3,
+    # a cheaper query; the few farther cells it returns are dropped). The cells lie on the
+    # sphere's surface: each has a bounded number of such neighbours, and this list is
+    # linear in the number of cells.
+    cell_pairs = cKDTree(cells.astype(np.float64)).query_pairs(
+        2.0 * np.sqrt(3.0) + 1e-6, output_type="ndarray")
+    near = np.max(np.abs(cells[cell_pairs[:, 0]] - cells[cell_pairs[:, 1]]), axis=1) <= 2
+    first, second = cell_pairs[near, 0], cell_pairs[near, 1]
+    del cells, cell_pairs
+    small = counts[first] * counts[second] <= _LARGE_CELL_PAIR
+    edges = _linked_small(xyz, chord, order, starts, counts, first[small], second[small])
+    _, cell_label = _connected(n_cells, first[small][edges], second[small][edges])
+    large = np.flatnonzero(~small)
+    if len(large):
+        cell_label = _link_large(xyz, chord, order, starts, counts, first[large],
+                                 second[large], cell_label)
+    return cell_label[cell_of]
+
+
+def _cells(index):
+    """Distinct cells of the (n, 3) integer cell indices: their indices (n_cells, 3), each
+    point's cell (0..n_cells-1, in the cells' sorted order) and the points sorted by cell
+    (stable)."""
+    low = index.min(axis=0)
+    span = index.max(axis=0) - low + 1
+    if float(span[0]) * float(span[1]) * float(span[2]) < 2.0**62:
+        # One int64 key per cell: a 1-D sort, much faster than sorting rows.
+        shifted = index - low
+        key = (shifted[:, 0] * span[1] + shifted[:, 1]) * span[2] + shifted[:, 2]
+        order = np.argsort(key, kind="stable")
+        key = key[order]
+        new_cell = np.concatenate([[True], key[1:] != key[:-1]])
+    else:  # a linking length far below a milliarcsecond: sort the rows themselves
+        order = np.lexsort(index.T[::-1])
+        ordered = index[order]
+        new_cell = np.concatenate([[True], np.any(ordered[1:] != ordered[:-1], axis=1)])
+    cell_of = np.empty(len(index), dtype=np.int64)
+    cell_of[order] = np.cumsum(new_cell) - 1
+    return index[order[new_cell]], cell_of, order
+
+
+def _connected(n, i, j):
+    """scipy connected components of the undirected graph with edges (i, j)."""
+    graph = coo_matrix((np.ones(len(i), dtype=np.int8), (i, j)), shape=(n, n))
+    return connected_components(graph, directed=False)
+
+
+def _linked_small(xyz, chord, order, starts, counts, first, second):
+    """Indices (into `first`/`second`) of the cell pairs that hold at least one pair of
+    friends, testing every point pair, a bounded number at a time."""
+    limit = chord * chord
+    work = counts[first] * counts[second]
+    ends = np.cumsum(work)
+    found = []
+    begin = 0
+    while begin < len(first):
+        # The largest run of cell pairs whose point pairs fit in one chunk (at least one).
+        stop = int(np.searchsorted(ends, ends[begin] - work[begin] + _PAIR_CHUNK, "right"))
+        stop = max(stop, begin + 1)
+        block = np.arange(begin, stop)
+        w = work[block]
+        pair = np.repeat(block, w)
+        offset = np.arange(len(pair)) - np.repeat(np.cumsum(w) - w, w)
+        nb = counts[second[pair]]
+        i = order[starts[first[pair]] + offset // nb]
+        j = order[starts[second[pair]] + offset % nb]
+        distance2 = np.sum((xyz[i] - xyz[j]) ** 2, axis=1)
+        found.append(np.unique(pair[distance2 <= limit]))
+        begin = stop
+    return np.concatenate(found) if found else np.zeros(0, dtype=np.int64)
+
+
+def _link_large(xyz, chord, order, starts, counts, first, second, cell_label):
+    """Merge components through the cell pairs too large to test point pair by point pair:
+    a nearest-neighbour query of the smaller cell against a k-d tree of the larger, skipped
+    once the two cells are already connected (union-find over the components)."""
+    parent = np.arange(cell_label.max() + 1)
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    def members(cell):
+        return xyz[order[starts[cell]:starts[cell] + counts[cell]]]
+
+    for a, b in zip(first, second):
+        ra, rb = root(cell_label[a]), root(cell_label[b])
+        if ra == rb:
+            continue
+        if counts[a] > counts[b]:
+            a, b = b, a
+        distance, _ = cKDTree(members(b)).query(members(a), k=1)
+        if np.any(distance * distance <= chord * chord):
+            parent[max(ra, rb)] = min(ra, rb)
+    # Every parent is a smaller index: pointer jumping reaches the roots in log steps.
+    while True:
+        jumped = parent[parent]
+        if np.array_equal(jumped, parent):
+            return parent[cell_label]
+        parent = jumped
