@@ -123,9 +123,10 @@ def _files_per_image(values, n, option):
         return [None] * n
     if len(values) != n:
         raise InvalidArgumentError(f"{option}: give one per --image ({n}), got {len(values)}")
+    from .pipeline.fits_files import check_input_file
+
     for path in values:
-        if not Path(path).is_file():
-            raise InvalidArgumentError(f"{option}: {path} does not exist")
+        check_input_file(path, option)
     return list(values)
 
 
@@ -145,16 +146,17 @@ def run_measure(args):
     from .pipeline.catalogue import _format
     from .pipeline.detection import detect as sep_detect
     from .pipeline.detection import with_segmentation
+    from .pipeline.fits_files import check_input_file
 
     n = len(args.image)
-    for path in args.image + args.psf:
-        if not Path(path).is_file():
-            raise InvalidArgumentError(f"{path}: no such file")
+    for option, paths in (("--image", args.image), ("--psf", args.psf)):
+        for path in paths:
+            check_input_file(path, option)
     if len(args.psf) not in (1, n):
         raise InvalidArgumentError(f"--psf: give one for all exposures or one per --image "
                                    f"({n}), got {len(args.psf)}")
-    if args.catalog and not Path(args.catalog).is_file():
-        raise InvalidArgumentError(f"--catalog: {args.catalog} does not exist")
+    if args.catalog:
+        check_input_file(args.catalog, "--catalog")
     if args.workers < 1:
         raise InvalidArgumentError("--workers: must be at least 1")
     if args.seed < 0:

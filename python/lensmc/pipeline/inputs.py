@@ -18,7 +18,9 @@ World coordinates come from an astropy :class:`~astropy.wcs.WCS` (read from the 
 header by :func:`load_exposure`), a GalSim WCS (wrapped by :func:`galsim_wcs`; GalSim is
 imported only if you use one) or any object with ``pixel_to_world_values`` and
 ``world_to_pixel_values`` in 0-based pixels and degrees. Each exposure's WCS is checked at
-the image centre: it must be celestial, finite and non-degenerate.
+the image centre: it must be celestial and equatorial (RA/Dec), finite and non-degenerate.
+An astropy WCS with the latitude axis first (CTYPE1 = 'DEC--TAN') is wrapped in
+:class:`LatitudeFirstWCS`, so every caller sees world values in (RA, Dec) order.
 
 Catalogues (:func:`read_catalogue`) need OBJECT_ID (or NUMBER) and either RA/DEC in degrees
 (or ALPHA_J2000/DELTA_J2000) or pixel positions in the first exposure: X/Y 0-based, or
@@ -38,10 +40,11 @@ from astropy.wcs import WCS
 
 from .._arrays import as_image
 from ..errors import InvalidArgumentError, PSFNormalisationWarning
+from .fits_files import check_input_file, hdu_data, open_fits
 from .local_wcs import tangent_plane
 
-__all__ = ["ExposureInput", "PSFInput", "GalSimWCS", "galsim_wcs", "as_wcs", "load_exposure",
-           "load_psf", "read_catalogue"]
+__all__ = ["ExposureInput", "PSFInput", "GalSimWCS", "LatitudeFirstWCS", "galsim_wcs", "as_wcs",
+           "load_exposure", "load_psf", "read_catalogue"]
 
 ZERO_POINT_KEYS = ("ZP", "MAGZP", "MAGZERO")
 #: Relative tolerance on a PSF image's sum before it is renormalised (with a warning).
@@ -113,6 +116,39 @@ def galsim_wcs(wcs, origin=None):
     return GalSimWCS(wcs, (1.0, 1.0) if origin is None else origin)
 
 
+class LatitudeFirstWCS:
+    """An astropy WCS whose first world axis is the latitude (e.g. CTYPE1 = 'DEC--TAN',
+    CTYPE2 = 'RA---TAN', as some instruments write), seen with its world values in
+    (RA, Dec) order like every other WCS the pipeline uses. The pixel axes are unchanged.
+
+    :func:`as_wcs` wraps such a WCS in this class, so no caller needs to look at
+    ``wcs.wcs.lng`` and ``wcs.wcs.lat`` itself.
+
+    Parameters
+    ----------
+    wcs : astropy.wcs.WCS
+        Two celestial axes, latitude first.
+
+    Attributes
+    ----------
+    wcs : astropy.wcs.WCS
+        The wrapped WCS, world axes in its own (Dec, RA) order.
+    """
+
+    def __init__(self, wcs):
+        self.wcs = wcs
+
+    def pixel_to_world_values(self, x, y):
+        dec, ra = self.wcs.pixel_to_world_values(x, y)
+        return ra, dec
+
+    def world_to_pixel_values(self, ra, dec):
+        return self.wcs.world_to_pixel_values(dec, ra)
+
+    def __repr__(self):
+        return f"LatitudeFirstWCS({' '.join(str(self.wcs).split())})"
+
+
 def as_wcs(wcs, name="wcs"):
     """The pipeline's view of a WCS: astropy (celestial part), GalSim (wrapped) or any object
     with pixel_to_world_values/world_to_pixel_values (0-based pixels, degrees)."""
@@ -127,7 +163,12 @@ def as_wcs(wcs, name="wcs"):
                                        f"({' '.join(str(error).split())})") from None
         if not celestial:
             raise InvalidArgumentError(f"{name}: no celestial (RA/Dec) axes in the WCS")
-        return wcs
+        if wcs.wcs.lngtyp.strip() != "RA" or wcs.wcs.lattyp.strip() != "DEC":
+            raise InvalidArgumentError(
+                f"{name}: celestial axes {' and '.join(wcs.wcs.ctype)} are not equatorial "
+                f"(RA/Dec); catalogue positions and the output are in RA/Dec")
+        # World values in (RA, Dec) order whatever the order of the header's axes.
+        return LatitudeFirstWCS(wcs) if wcs.wcs.lng == 1 else wcs
     if hasattr(wcs, "toWorld") and hasattr(wcs, "toImage"):
         try:
             return GalSimWCS(wcs)
@@ -175,7 +216,8 @@ class ExposureInput:
         NaN and infinite pixels are allowed: they are never used.
     wcs : astropy.wcs.WCS, a GalSim WCS (wrapped with :func:`galsim_wcs`, image origin 1)
         or an object with ``pixel_to_world_values`` and ``world_to_pixel_values``
-        (0-based pixels, degrees).
+        (0-based pixels, degrees, world values in (RA, Dec) order). An astropy WCS with
+        the latitude axis first is stored wrapped in :class:`LatitudeFirstWCS`.
     zero_point, gain, exposure_time, bias : float
     weight : numpy.ndarray or None
         Inverse variance in ADU^-2; 0, NaN or infinity = a pixel not to use. Used for the
@@ -367,14 +409,14 @@ def _header_number(header, keys, override, name, default=None):
 
 
 def _first_image(path):
-    try:
-        hdus = fits.open(path)
-    except (OSError, ValueError) as error:
-        raise InvalidArgumentError(f"{path}: cannot be read as FITS ({error})") from None
-    with hdus:
-        for hdu in hdus:
-            if hdu.is_image and hdu.data is not None and hdu.data.ndim == 2:
-                return np.array(hdu.data), hdu.header.copy()
+    """The first 2-D image HDU of a FITS file: (data, header)."""
+    with open_fits(path) as hdus:
+        for index, hdu in enumerate(hdus):
+            if not hdu.is_image:
+                continue
+            data = hdu_data(hdu, index, path)
+            if data is not None and data.ndim == 2:
+                return np.array(data), hdu.header.copy()
     raise InvalidArgumentError(f"{path}: no 2-D image HDU")
 
 
@@ -391,6 +433,12 @@ def load_exposure(path, weight=None, mask=None, segmentation=None, gain=None, ex
 
     `mask` is non-zero on bad pixels (flag maps); `good_mask` the other way round (non-zero
     on good pixels). Header values are overridden by the keyword arguments when given.
+
+    Raises
+    ------
+    InvalidArgumentError
+        Naming the file: missing, a directory, truncated or otherwise not readable FITS,
+        no 2-D image, an unusable WCS or header value.
     """
     image, header = _first_image(path)
     try:
@@ -425,7 +473,10 @@ def load_exposure(path, weight=None, mask=None, segmentation=None, gain=None, ex
 
 
 def load_psf(path, oversampling=None):
-    """Read an oversampled PSF image from FITS (OVERSAMP, optional PSFCX/PSFCY)."""
+    """Read an oversampled PSF image from FITS (OVERSAMP, optional PSFCX/PSFCY).
+
+    Raises :class:`InvalidArgumentError` naming the file, as :func:`load_exposure` does.
+    """
     image, header = _first_image(path)
     factor = _header_number(header, ("OVERSAMP",), oversampling, f"{path}: PSF oversampling")
     if not np.isfinite(factor) or factor != int(factor) or factor < 1:
@@ -477,6 +528,33 @@ def _ids(table, id_name, what):
     return data.astype(np.int64)
 
 
+_FITS_SUFFIXES = (".fits", ".fit", ".fts", ".fits.gz", ".cat", ".ldac")
+
+
+def _read_table_file(path, name):
+    """A table from a file; FITS files (by name or by content) are checked for truncation
+    and corruption first."""
+    context = "cannot be read as a table: "
+    check_input_file(path, context=context)
+    with open(path, "rb") as f:
+        is_fits = f.read(9) == b"SIMPLE  =" or str(path).lower().endswith(_FITS_SUFFIXES)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # unit warnings of foreign catalogues
+            if not is_fits:
+                return Table.read(path)
+            with open_fits(path, context=context) as hdus:
+                if not any(isinstance(h, (fits.BinTableHDU, fits.TableHDU)) for h in hdus):
+                    raise InvalidArgumentError(f"{name}: {context}no table HDU in the FITS file")
+                return Table.read(hdus, format="fits")
+    except InvalidArgumentError:
+        raise
+    except Exception as error:
+        # astropy follows some messages with a table of every format it knows.
+        message = " ".join(str(error).split("The available formats")[0].split())
+        raise InvalidArgumentError(f"{name}: {context}{message}") from None
+
+
 def read_catalogue(source, wcs=None, name=None):
     """Object ids and sky positions from a detection catalogue.
 
@@ -499,18 +577,12 @@ def read_catalogue(source, wcs=None, name=None):
     Raises
     ------
     InvalidArgumentError
-        For unreadable files, missing columns, non-integer or duplicate ids. (Negative ids,
-        as Euclid's, are fine.)
+        For missing, truncated or unreadable files and directories, missing columns,
+        non-integer or duplicate ids. (Negative ids, as Euclid's, are fine.)
     """
     if isinstance(source, (str, Path)):
         name = name or str(source)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")  # unit warnings of foreign catalogues
-                table = Table.read(source, format="fits" if str(source).lower().endswith(
-                    (".fits", ".fit", ".fts", ".fits.gz", ".cat", ".ldac")) else None)
-        except Exception as error:
-            raise InvalidArgumentError(f"{name}: cannot be read as a table ({error})") from None
+        table = _read_table_file(source, name)
     elif isinstance(source, Table):
         table = source
     else:
