@@ -27,6 +27,20 @@ if(SKBUILD)
   set(LENSMC_SHARED OFF)
 endif()
 
+# Sanitizer builds (`make sanitize`): every target, library and tests, compiled and linked
+# with these -fsanitize= values, e.g. "address,undefined" or "thread". UBSan findings abort
+# (-fno-sanitize-recover) so that ctest sees them as failures. Use a separate build tree.
+set(LENSMC_SANITIZE "" CACHE STRING
+    "Comma-separated -fsanitize= list for every target (empty: none)")
+if(LENSMC_SANITIZE)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+    message(FATAL_ERROR "LENSMC_SANITIZE needs GCC or Clang")
+  endif()
+  add_compile_options(-fsanitize=${LENSMC_SANITIZE} -fno-sanitize-recover=all
+                      -fno-omit-frame-pointer -g)
+  add_link_options(-fsanitize=${LENSMC_SANITIZE})
+endif()
+
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
 

@@ -7,9 +7,9 @@ VPY := $(VENV)/bin/python
 CPP_BUILD := build/cpp
 JOBS ?= 2
 
-.PHONY: test demo system-deps venv install cpp-build cpp-test python-test clean
+.PHONY: test demo system-deps venv install cpp-build cpp-test python-test sanitize clean
 
-test: cpp-test python-test
+test: cpp-test sanitize python-test
 
 system-deps:
 	bash scripts/install_system_deps.sh
@@ -30,6 +30,27 @@ cpp-build: system-deps
 
 cpp-test: cpp-build
 	ctest --test-dir $(CPP_BUILD) --output-on-failure -j $(JOBS)
+
+# The C++ tests under AddressSanitizer + UndefinedBehaviorSanitizer, then the threaded tests
+# under ThreadSanitizer; each in its own build tree. Left out under the sanitizers: the two
+# tests that install the library for a non-instrumented downstream project, and the
+# statistical tests that repeat, for a minute of a Release build each, code paths that the
+# quicker tests already run (under ASan they would add about 15 minutes to CI).
+ASAN_BUILD := build/asan-ubsan
+TSAN_BUILD := build/tsan
+SANITIZE_SKIP := ^(find_package_consumer|example_measure_one_galaxy|Measure\.IsolatedGalaxies.*|Measure\.JointFitOfTwoOverlappingGalaxies|Measure\.DifferentSeedsDescribeTheSamePosterior|TemplateBank\.NearlyUntruncatedExponentialMatchesClosedForm|TemplateBank\.InterpolationAccuracyOfDefaultBank)$$
+SAN_ENV := ASAN_OPTIONS=detect_leaks=1:strict_string_checks=1:check_initialization_order=1 \
+	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 TSAN_OPTIONS=halt_on_error=1:second_deadlock_stack=1
+
+sanitize: system-deps
+	cmake -S . -B $(ASAN_BUILD) -DLENSMC_BUILD_TESTS=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+		-DLENSMC_SANITIZE=address,undefined
+	cmake --build $(ASAN_BUILD) -j $(JOBS)
+	$(SAN_ENV) ctest --test-dir $(ASAN_BUILD) --output-on-failure -j $(JOBS) -E '$(SANITIZE_SKIP)'
+	cmake -S . -B $(TSAN_BUILD) -DLENSMC_BUILD_TESTS=ON -DCMAKE_BUILD_TYPE=RelWithDebInfo \
+		-DLENSMC_SANITIZE=thread
+	cmake --build $(TSAN_BUILD) -j $(JOBS) --target test_render
+	$(SAN_ENV) ctest --test-dir $(TSAN_BUILD) --output-on-failure -R 'Thread'
 
 python-test: install
 	cd tests/python && ../../$(VPY) -m pytest -q

@@ -33,8 +33,6 @@
 #define LENSMC_COUNT_MALLOC 1
 extern "C" void* __libc_malloc(std::size_t size);
 namespace {
-
-using lensmc::testing::expect_invalid_argument_naming;
 std::atomic<long> g_malloc_calls{0};
 }
 extern "C" void* malloc(std::size_t size) {
@@ -46,6 +44,7 @@ extern "C" void* malloc(std::size_t size) {
 namespace {
 
 using lensmc::ChainResult;
+using lensmc::testing::expect_invalid_argument_naming;
 using lensmc::Rng;
 using lensmc::SamplerConfig;
 using lensmc::SamplerKind;
@@ -174,8 +173,9 @@ void expect_recovers(const ChainResult& r, const Eigen::VectorXd& mean,
 }
 
 bool same_bits(const Eigen::MatrixXd& a, const Eigen::MatrixXd& b) {
+  // An empty matrix has a null data(), which memcmp must not be given even for 0 bytes.
   return a.rows() == b.rows() && a.cols() == b.cols() &&
-         std::memcmp(a.data(), b.data(), sizeof(double) * a.size()) == 0;
+         (a.size() == 0 || std::memcmp(a.data(), b.data(), sizeof(double) * a.size()) == 0);
 }
 bool same_bits(double a, double b) { return std::memcmp(&a, &b, sizeof a) == 0; }
 
