@@ -8,8 +8,9 @@ one running this script, with ``--python``), so the peaks do not mix::
 
 Cases: 10^4, 10^5 and 10^6 objects at uniform random positions at a survey density
 (default 30 per arcmin^2, about Euclid's, so 10^6 objects cover about 9 deg^2, on a square
-patch straddling RA = 0), and 10^4 objects at one position (the case that once took
-2.87 GB because every pair was listed). r_friend = 1 arcsec.
+patch straddling RA = 0), 10^4 objects at one position (the case that once took 2.87 GB
+because every pair was listed) and 10^5 objects uniform in a disc of radius 10 arcsec (one
+group, ~300 objects per arcsec^2). r_friend = 1 arcsec.
 
 Peak memory is the rise of the child's resident set above its level just before the call
 (Linux: the peak is reset through /proc/self/clear_refs and read from VmHWM), so it counts
@@ -30,11 +31,14 @@ import json, sys, time
 import numpy as np
 from lensmc.pipeline import friends_of_friends
 
-n, density, coincident, repeat = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3] == "1", \
-    int(sys.argv[4])
+n, density, layout, repeat = int(sys.argv[1]), float(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 rng = np.random.default_rng(12345)
-if coincident:
+if layout == "coincident":
     ra, dec = np.full(n, 150.0), np.full(n, 2.0)
+elif layout == "clump":  # uniform in a disc of radius 10 arcsec
+    radius = 10.0 / 3600.0 * np.sqrt(rng.uniform(0, 1, n))
+    angle = rng.uniform(0, 2 * np.pi, n)
+    ra, dec = 150.0 + radius * np.cos(angle), 2.0 + radius * np.sin(angle)
 else:
     side = np.sqrt(n / density) / 60.0  # degrees; a square patch centred on RA = 0, Dec = 0
     ra = (rng.uniform(-0.5, 0.5, n) * side) % 360.0
@@ -65,7 +69,7 @@ for _ in range(repeat):
     del labels
 labels = friends_of_friends(ra, dec, 1.0)
 sizes = np.bincount(labels)
-print(json.dumps({"n": n, "coincident": coincident, "seconds": best,
+print(json.dumps({"n": n, "layout": layout, "seconds": best,
                   "peak_mb": peak / 1e6 if before is not None else None,
                   "groups": int(len(sizes)), "largest_group": int(sizes.max()),
                   "in_groups_of_2_or_more": int(sizes[sizes > 1].sum())}))
@@ -81,13 +85,14 @@ def main():
     parser.add_argument("--repeat", type=int, default=3, help="calls per case (best time)")
     parser.add_argument("--json", help="also write the raw results here")
     args = parser.parse_args()
-    cases = [(10**4, False), (10**5, False), (10**6, False), (10**4, True)]
+    cases = [(10**4, "random"), (10**5, "random"), (10**6, "random"), (10**4, "coincident"),
+             (10**5, "clump")]
     results = []
-    for n, coincident in cases:
+    for n, layout in cases:
         repeat = 1 if n >= 10**6 else args.repeat
         output = subprocess.run(
-            [args.python, "-c", CHILD, str(n), str(args.density), "1" if coincident else "0",
-             str(repeat)], check=True, capture_output=True, text=True).stdout
+            [args.python, "-c", CHILD, str(n), str(args.density), layout, str(repeat)],
+            check=True, capture_output=True, text=True).stdout
         results.append(json.loads(output.strip().splitlines()[-1]))
         print(f"done: {results[-1]}", file=sys.stderr, flush=True)
     print(f"friend-of-friend, r_friend = 1\", random cases at {args.density:g} / arcmin^2\n")
@@ -95,7 +100,8 @@ def main():
     print("|---:|---|---:|---:|---:|---:|")
     for r in results:
         peak = "n/a" if r["peak_mb"] is None else f"{r['peak_mb']:.1f}"
-        layout = "one position" if r["coincident"] else "random"
+        layout = {"random": "random", "coincident": "one position",
+                  "clump": "10\" disc"}[r["layout"]]
         print(f"| {r['n']:,} | {layout} | {r['seconds']:.3f} | {peak} | {r['groups']:,} | "
               f"{r['largest_group']:,} |")
     if args.json:

@@ -22,11 +22,13 @@ __all__ = ["friends_of_friends"]
 ARCSEC = np.pi / 180.0 / 3600.0
 
 #: Point pairs tested at once between small neighbouring cells (bounds the working memory
-#: to a few tens of MB).
-_PAIR_CHUNK = 1 << 19
-#: Cell pairs with more point pairs than this are tested by a nearest-neighbour query of
-#: the smaller cell against a k-d tree of the larger, O(n log n) instead of O(n^2).
-_LARGE_CELL_PAIR = 1 << 14
+#: to about 20 MB).
+_PAIR_CHUNK = 1 << 17
+#: Cell pairs with more point pairs than this are tested one at a time, skipped when the
+#: two cells are already connected and otherwise by a nearest-neighbour query of the
+#: smaller cell against a k-d tree of the larger, O(n log n) instead of O(n^2). (In a
+#: dense clump most are skipped: 10^5 objects within 10" take 2 s this way, 80 s by pairs.)
+_LARGE_CELL_PAIR = 1 << 8
 #: Cells are shrunk by this relative margin so that rounding in the binning can never put
 #: two objects farther apart than the linking chord into one cell.
 _CELL_MARGIN = 1e-9
@@ -81,9 +83,8 @@ def _components(xyz, chord):
     # cells within Chebyshev distance 2 can hold friends (Euclidean distance at most 2√3,
     # a cheaper query; the few farther cells it returns are dropped). The cells lie on the
     # sphere's surface: each has a bounded number of such neighbours, and this list is
-    # linear in the number of cells.
-    # (Sliding-midpoint splits build this tree twice as fast as median ones, and query it
-    # as fast.)
+    # linear in the number of cells. Sliding-midpoint splits (balanced_tree=False) build
+    # this tree twice as fast as median ones and query it as fast.
     cell_pairs = cKDTree(cells.astype(np.float64), balanced_tree=False).query_pairs(
         2.0 * np.sqrt(3.0) + 1e-6, output_type="ndarray")
     near = np.max(np.abs(cells[cell_pairs[:, 0]] - cells[cell_pairs[:, 1]]), axis=1) <= 2
