@@ -4,6 +4,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <complex>
+#include <limits>
 #include <string>
 
 #include "fftw_plans.hpp"
@@ -49,6 +51,42 @@ void set_up_fourier_sums(std::size_t n, const std::vector<double>& wd, std::vect
   fftw_free(spectrum);
 }
 
+
+/// The adjoint of an exposure with uniform weight w: G = c conj(D̂ - w M̂) from the model's
+/// half-spectrum M̂ (`model`, interleaved; `out` may be `model`).
+void uniform_adjoint(const std::vector<double>& dhat, const std::vector<double>& parseval,
+                     double w, const double* model, double* out) {
+  for (std::size_t i = 0; i < dhat.size(); i += 2) {
+    const double rr = dhat[i] - w * model[i], ri = dhat[i + 1] - w * model[i + 1];
+    out[i] = parseval[i] * rr;
+    out[i + 1] = -parseval[i + 1] * ri;
+  }
+}
+
+/// The adjoint of a masked exposure from the weighted residual R = W D - W M, held in
+/// `residual` (N × N, FFTW-aligned): its transform into `spectrum` (N × (N/2+1), aligned),
+/// then G = c conj(R̂) in place. FFTW's unnormalised forward transform is N² R̂, and the
+/// Parseval factor c is N² or 2 N², so G is conj(FFT R) on the self-paired columns and
+/// twice that elsewhere.
+void masked_adjoint(int n, double* residual, std::complex<double>* spectrum) {
+  fftw_execute_dft_r2c(detail::forward_real_plan(n), residual,
+                       reinterpret_cast<fftw_complex*>(spectrum));
+  const int columns = n / 2 + 1;
+  for (int ky = 0; ky < n; ++ky) {
+    std::complex<double>* row = spectrum + static_cast<std::size_t>(ky) * columns;
+    for (int kx = 0; kx < columns; ++kx) {
+      const bool self_paired = kx == 0 || (n % 2 == 0 && kx == n / 2);
+      row[kx] = (self_paired ? 1.0 : 2.0) * std::conj(row[kx]);
+    }
+  }
+}
+
+/// Keep a gradient only when it and the value are all finite; otherwise every entry is NaN.
+void finish_gradient(double value, double* gradient, std::size_t size) {
+  bool finite = std::isfinite(value);
+  for (std::size_t i = 0; i < size && finite; ++i) finite = std::isfinite(gradient[i]);
+  if (!finite) std::fill_n(gradient, size, std::numeric_limits<double>::quiet_NaN());
+}
 }  // namespace
 
 void Prior::validate() const {
@@ -218,6 +256,80 @@ double Likelihood::joint(const GalaxyParams* params, const double* fluxes,
     chi2 += -2.0 * (m * wd).sum() + (w * m * m).sum();
   }
   return -0.5 * (data_chi2_ + chi2);
+}
+
+double Likelihood::marginal_gradient(const GalaxyParams& params, LikelihoodWorkspace& ws,
+                                     double* gradient, FluxSolution* solution) const {
+  FluxSolution s;
+  const double value = marginal(params, ws, &s);
+  if (solution) *solution = s;
+  std::fill_n(gradient, kMarginalParameters, 0.0);
+  // With no flux free (every ρ ≤ 0) the model is empty and ln L is flat nearby.
+  if (s.active != 0) {
+    // Envelope theorem: at the NNLS optimum the fluxes' own variation does not change ln L,
+    // so ∂ ln L/∂θ = Σ_x W (D - M) ∂M/∂θ with the fluxes held at their solution; the
+    // collapsed one-component fits are the same with the other flux 0.
+    const double fd = s.flux[0], fb = s.flux[1];
+    for (std::size_t e = 0; e < exposures_.size(); ++e) {
+      RenderWorkspace& rw = *ws.render_[e];
+      // marginal() left this exposure's component spectra (Fourier sums) or images (pixel
+      // sums) in the workspace: the residual's adjoint is formed from them in place.
+      auto* adjoint = reinterpret_cast<double*>(rw.spectrum(0));
+      if (uniform_weight_[e] > 0.0) {
+        const auto* bulge = reinterpret_cast<const double*>(rw.spectrum(1));
+        for (std::size_t i = 0; i < parseval_[e].size(); ++i)
+          adjoint[i] = fd * adjoint[i] + fb * bulge[i];
+        uniform_adjoint(data_spectrum_[e], parseval_[e], uniform_weight_[e], adjoint, adjoint);
+      } else {
+        double* residual = rw.image(0);
+        const double* image_b = rw.image(1);
+        const std::vector<double>& w = exposures_[e].weight;
+        const std::vector<double>& wd = weighted_data_[e];
+        for (std::size_t i = 0; i < wd.size(); ++i)
+          residual[i] = wd[i] - w[i] * (fd * residual[i] + fb * image_b[i]);
+        masked_adjoint(rw.stamp_size(), residual, rw.spectrum(0));
+      }
+      double part[kJointParameters];
+      renderers_[e][0]->residual_gradient(params, rw, rw.spectrum(0), fd, fb, part);
+      for (int i = 0; i < kMarginalParameters; ++i) gradient[i] += part[i];
+    }
+  }
+  finish_gradient(value, gradient, kMarginalParameters);
+  return value;
+}
+
+double Likelihood::joint_gradient(const GalaxyParams* params, const double* fluxes,
+                                  LikelihoodWorkspace& ws, double* gradient) const {
+  const double value = joint(params, fluxes, ws);
+  const std::size_t size = static_cast<std::size_t>(kJointParameters) * objects_;
+  std::fill_n(gradient, size, 0.0);
+  for (std::size_t e = 0; e < exposures_.size(); ++e) {
+    RenderWorkspace& rw = *ws.render_[e];
+    // joint() left the group model of this exposure in the workspace: its half-spectrum
+    // (Fourier sums) or its image (pixel sums).
+    const std::complex<double>* adjoint;
+    if (uniform_weight_[e] > 0.0) {
+      double* model = ws.spectrum_[e].data();
+      uniform_adjoint(data_spectrum_[e], parseval_[e], uniform_weight_[e], model, model);
+      adjoint = reinterpret_cast<const std::complex<double>*>(model);
+    } else {
+      double* residual = rw.image(0);
+      const std::vector<double>& m = ws.model_[e];
+      const std::vector<double>& w = exposures_[e].weight;
+      const std::vector<double>& wd = weighted_data_[e];
+      for (std::size_t i = 0; i < wd.size(); ++i) residual[i] = wd[i] - w[i] * m[i];
+      masked_adjoint(rw.stamp_size(), residual, rw.spectrum(0));
+      adjoint = rw.spectrum(0);
+    }
+    for (int k = 0; k < objects_; ++k) {
+      double part[kJointParameters];
+      renderers_[e][k]->residual_gradient(params[k], rw, adjoint, fluxes[2 * k],
+                                          fluxes[2 * k + 1], part);
+      for (int i = 0; i < kJointParameters; ++i) gradient[kJointParameters * k + i] += part[i];
+    }
+  }
+  finish_gradient(value, gradient, size);
+  return value;
 }
 
 }  // namespace lensmc

@@ -2,6 +2,7 @@
 /// @file galaxy_renderer.hpp
 /// PSF-convolved bulge and disc images of an elliptical galaxy on a native pixel stamp.
 
+#include <complex>
 #include <memory>
 
 #include "lensmc/psf_convolver.hpp"
@@ -61,6 +62,23 @@ class GalaxyRenderer {
   /// pixels that Parseval's theorem can do in Fourier space, this skips the inverse FFTs.
   void render_spectrum(const GalaxyParams& params, RenderWorkspace& workspace,
                        Components which = Components::both) const;
+
+  /// The adjoint of render_spectrum, for gradients of pixel sums without derivative images.
+  ///
+  /// `adjoint` is G(k) = c_k conj(R̂(k)) on the N × (N/2 + 1) half-spectrum, where R̂ is the
+  /// transform of a (weighted residual) image R, normalised as render_spectrum's output, and
+  /// c_k the Parseval factors (N² on the kx = 0 and kx = N/2 columns, 2 N² elsewhere), so
+  /// that Σ_x R(x) I(x) = Σ_k Re(G(k) Î(k)) for any rendered image I. With the model
+  /// M = flux_disc I_disc + flux_bulge I_bulge of this galaxy, writes into gradient[0..6]
+  ///   ∂S/∂e1, ∂S/∂e2, ∂S/∂r_e, ∂S/∂du, ∂S/∂dv (at fixed R), Σ_x R I_disc, Σ_x R I_bulge
+  /// for S = Σ_x R(x) M(x): the derivatives of the rendered values exactly (the render
+  /// table's cubic is differentiated, not the profile's transform). At |e| = 0, where the
+  /// q = 1 - |e| convention has a cone point, the e-derivatives are the mean of the one-sided
+  /// ones (what central differences converge to). One pass over the PSF support, no FFT,
+  /// allocates nothing. Throws InvalidArgument as render() does.
+  void residual_gradient(const GalaxyParams& params, RenderWorkspace& workspace,
+                         const std::complex<double>* adjoint, double flux_disc,
+                         double flux_bulge, double* gradient) const;
 
   /// Render and copy into caller buffers of N × N doubles (either may be null: not rendered).
   void render(const GalaxyParams& params, RenderWorkspace& workspace, double* disc,

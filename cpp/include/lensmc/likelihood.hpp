@@ -87,6 +87,34 @@ class Likelihood {
   /// `fluxes` 2 objects() (disc, bulge per object).
   double joint(const GalaxyParams* params, const double* fluxes, LikelihoodWorkspace& ws) const;
 
+  /// Number of sampled parameters of the flux-marginalised form: e1, e2, r_e, du, dv.
+  static constexpr int kMarginalParameters = 5;
+  /// Number of parameters per object of the joint form: e1, e2, r_e, du, dv, flux_disc,
+  /// flux_bulge.
+  static constexpr int kJointParameters = 7;
+
+  /// marginal() and its gradient: returns the same ln L, bit for bit, and writes
+  /// ∂ ln L/∂(e1, e2, r_e, du, dv) into gradient[0..4].
+  ///
+  /// By the envelope theorem the fluxes are held at their non-negative least-squares
+  /// solution (a collapsed one-component fit keeps the other flux at 0; with no flux free
+  /// the gradient is 0). The derivatives are those of the rendered model exactly, summed in
+  /// Fourier space: one adjoint pass over the PSF support per exposure, plus one forward FFT
+  /// of the weighted residual in a masked exposure. The fit is piecewise smooth: where the
+  /// active set of the flux fit changes, this is the derivative of the branch taken. If the
+  /// value or any derivative is not finite, every gradient entry is NaN (test entry 0).
+  /// Allocates nothing; thread-safe with one workspace per thread. Throws InvalidArgument for
+  /// parameters that marginal() rejects.
+  double marginal_gradient(const GalaxyParams& params, LikelihoodWorkspace& ws,
+                           double* gradient, FluxSolution* solution = nullptr) const;
+
+  /// joint() and its gradient: returns the same ln L, bit for bit, and writes, for each object
+  /// k, ∂ ln L/∂(e1, e2, r_e, du, dv, flux_disc, flux_bulge) into
+  /// gradient[kJointParameters k .. kJointParameters k + 6]. As marginal_gradient, every entry
+  /// is NaN if the value or any derivative is not finite; allocation-free and thread-safe.
+  double joint_gradient(const GalaxyParams* params, const double* fluxes,
+                        LikelihoodWorkspace& ws, double* gradient) const;
+
   /// The model of all objects in exposure `e` (N × N) into `out`.
   void model(const GalaxyParams* params, const double* fluxes, int e, LikelihoodWorkspace& ws,
              double* out) const;
