@@ -23,8 +23,9 @@ target_compile_options(lensmc PRIVATE
 # compiler happened to contract expressions (part of the bit-reproducibility contract).
 # -fno-math-errno: sqrt and friends need not set errno, which lets loops vectorise.
 if(CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64|amd64)$")
-  # The AVX2 render loop; chosen at run time only on CPUs that have AVX2.
+  # The AVX2 render and gradient loops; chosen at run time only on CPUs that have AVX2.
   set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/src/render_kernel_avx2.cpp
+                              ${CMAKE_CURRENT_SOURCE_DIR}/src/gradient_kernel_avx2.cpp
                               PROPERTIES COMPILE_OPTIONS "-mavx2")
 endif()
 set_target_properties(lensmc PROPERTIES

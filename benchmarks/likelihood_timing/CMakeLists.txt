@@ -10,3 +10,7 @@ endif()
 find_package(lensmc REQUIRED)
 add_executable(likelihood_timing likelihood_timing.cpp)
 target_link_libraries(likelihood_timing PRIVATE lensmc::lensmc)
+# Value against value + gradient of the likelihood, 64-128 px, 1 and 4 exposures, masked
+# and not (self-contained: simulates its own stamps).
+add_executable(gradient_timing gradient_timing.cpp)
+target_link_libraries(gradient_timing PRIVATE lensmc::lensmc)
