@@ -50,22 +50,62 @@ void run_stage(nlopt_algorithm algorithm, int evaluations, double tolerance, Obj
   if (objective.best.size() == x.size()) x = objective.best;
 }
 
-}  // namespace
+/// What the gradient callback needs: the objective, the scaling x = origin + scale ∘ y, and
+/// the running best point (in x).
+struct GradientObjectiveData {
+  const GradientObjective* function;
+  const Eigen::VectorXd* origin;
+  const Eigen::VectorXd* scale;
+  Eigen::VectorXd x, gradient;
+  nlopt_opt opt = nullptr;
+  int evaluations = 0;
+  bool non_finite = false;
+  double best_value = -INFINITY;
+  Eigen::VectorXd best;
+};
 
-void OptimiserConfig::validate() const {
-  using detail::require;
-  require(powell_evaluations >= 0, "optimiser.powell_evaluations", "must be >= 0");
-  require(simplex_evaluations >= 0, "optimiser.simplex_evaluations", "must be >= 0");
-  require(std::isfinite(tolerance) && tolerance > 0, "optimiser.tolerance", "must be positive");
-  require(simplex_restarts >= 0, "optimiser.simplex_restarts", "must be >= 0");
+double minimised_with_gradient(unsigned n, const double* y, double* gradient, void* data) {
+  auto* d = static_cast<GradientObjectiveData*>(data);
+  ++d->evaluations;
+  for (unsigned i = 0; i < n; ++i) d->x[i] = (*d->origin)[i] + (*d->scale)[i] * y[i];
+  const double value = (*d->function)(d->x.data(), d->gradient.data());
+  bool finite = std::isfinite(value);
+  for (unsigned i = 0; i < n && finite; ++i) finite = std::isfinite(d->gradient[i]);
+  if (!finite) {
+    // A gradient method cannot step from here: stop it, and let the derivative-free path
+    // continue from the best point seen.
+    d->non_finite = true;
+    nlopt_force_stop(d->opt);
+    if (gradient)
+      for (unsigned i = 0; i < n; ++i) gradient[i] = 0.0;
+    return HUGE_VAL;
+  }
+  if (value > d->best_value) {
+    d->best_value = value;
+    d->best = d->x;
+  }
+  if (gradient)
+    for (unsigned i = 0; i < n; ++i) gradient[i] = -(*d->scale)[i] * d->gradient[i];
+  return -value;
 }
 
-OptimiserResult maximise(const std::function<double(const double*)>& function,
-                         const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
-                         const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
-                         const OptimiserConfig& config, unsigned long seed) {
+nlopt_algorithm nlopt_gradient_algorithm(GradientAlgorithm algorithm) {
+  switch (algorithm) {
+    case GradientAlgorithm::lbfgs:
+      return NLOPT_LD_LBFGS;
+    case GradientAlgorithm::tnewton:
+      return NLOPT_LD_TNEWTON_PRECOND_RESTART;
+    case GradientAlgorithm::slsqp:
+      return NLOPT_LD_SLSQP;
+    case GradientAlgorithm::none:
+      break;
+  }
+  throw Error("no NLopt algorithm for GradientAlgorithm::none");
+}
+
+void check_box(const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
+               const Eigen::VectorXd& upper, const Eigen::VectorXd& step) {
   using detail::require;
-  config.validate();
   const Eigen::Index n = start.size();
   require(n >= 1, "start", "must have at least one parameter");
   require(lower.size() == n && upper.size() == n && step.size() == n, "bounds",
@@ -74,6 +114,44 @@ OptimiserResult maximise(const std::function<double(const double*)>& function,
     require(lower[i] <= start[i] && start[i] <= upper[i], "start", "must lie inside the bounds");
     require(step[i] > 0 && std::isfinite(step[i]), "step", "must be positive and finite");
   }
+}
+
+}  // namespace
+
+const char* to_string(GradientAlgorithm algorithm) {
+  switch (algorithm) {
+    case GradientAlgorithm::none:
+      return "none";
+    case GradientAlgorithm::lbfgs:
+      return "lbfgs";
+    case GradientAlgorithm::tnewton:
+      return "tnewton";
+    case GradientAlgorithm::slsqp:
+      return "slsqp";
+  }
+  return "unknown";
+}
+
+void OptimiserConfig::validate() const {
+  using detail::require;
+  require(powell_evaluations >= 0, "optimiser.powell_evaluations", "must be >= 0");
+  require(simplex_evaluations >= 0, "optimiser.simplex_evaluations", "must be >= 0");
+  require(std::isfinite(tolerance) && tolerance > 0, "optimiser.tolerance", "must be positive");
+  require(simplex_restarts >= 0, "optimiser.simplex_restarts", "must be >= 0");
+  const int algorithm = static_cast<int>(gradient_algorithm);
+  require(algorithm >= 0 && algorithm <= 3, "optimiser.gradient_algorithm",
+          "must be none, lbfgs, tnewton or slsqp");
+  require(gradient_evaluations >= 1, "optimiser.gradient_evaluations", "must be >= 1");
+  require(std::isfinite(gradient_tolerance) && gradient_tolerance > 0,
+          "optimiser.gradient_tolerance", "must be positive");
+}
+
+OptimiserResult maximise(const std::function<double(const double*)>& function,
+                         const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
+                         const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
+                         const OptimiserConfig& config, unsigned long seed) {
+  config.validate();
+  check_box(start, lower, upper, step);
   Objective objective;
   objective.function = &function;
   // PRAXIS draws random numbers from NLopt's generator, which is thread-local in this
@@ -94,6 +172,68 @@ OptimiserResult maximise(const std::function<double(const double*)>& function,
   result.x = result.ok ? objective.best : start;
   result.value = objective.best_value;
   return result;
+}
+
+OptimiserResult maximise(const std::function<double(const double*)>& objective,
+                         const GradientObjective& value_and_gradient,
+                         const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
+                         const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
+                         const OptimiserConfig& config, unsigned long seed) {
+  config.validate();
+  if (config.gradient_algorithm == GradientAlgorithm::none || !value_and_gradient)
+    return maximise(objective, start, lower, upper, step, config, seed);
+  check_box(start, lower, upper, step);
+  const Eigen::Index n = start.size();
+  // Work in y = (x - start) / step: every parameter moves by O(1) per unit of y, which
+  // the quasi-Newton line searches and the truncated Newton's first steps assume.
+  Eigen::VectorXd y = Eigen::VectorXd::Zero(n), y_lower(n), y_upper(n);
+  for (Eigen::Index i = 0; i < n; ++i) {
+    y_lower[i] = (lower[i] - start[i]) / step[i];
+    y_upper[i] = (upper[i] - start[i]) / step[i];
+  }
+  GradientObjectiveData data;
+  data.function = &value_and_gradient;
+  data.origin = &start;
+  data.scale = &step;
+  data.x.resize(n);
+  data.gradient.resize(n);
+  const nlopt_opt opt =
+      nlopt_create(nlopt_gradient_algorithm(config.gradient_algorithm), static_cast<unsigned>(n));
+  if (!opt) throw Error("NLopt could not create an optimiser");
+  data.opt = opt;
+  nlopt_set_lower_bounds(opt, y_lower.data());
+  nlopt_set_upper_bounds(opt, y_upper.data());
+  nlopt_set_maxeval(opt, config.gradient_evaluations);
+  nlopt_set_ftol_abs(opt, config.gradient_tolerance);
+  nlopt_set_xtol_abs1(opt, 1e-6);
+  nlopt_set_min_objective(opt, minimised_with_gradient, &data);
+  double value = 0.0;
+  const nlopt_result status = nlopt_optimize(opt, y.data(), &value);
+  nlopt_destroy(opt);
+
+  OptimiserResult result;
+  result.gradient_evaluations = data.evaluations;
+  // Roundoff-limited is how the quasi-Newton methods often end at a maximum: the line
+  // search can no longer improve on rounding. It is a result, not a failure.
+  const bool finished = !data.non_finite && std::isfinite(data.best_value) &&
+                        (status > 0 || status == NLOPT_ROUNDOFF_LIMITED);
+  if (finished) {
+    result.ok = true;
+    result.x = data.best;
+    result.value = data.best_value;
+    return result;
+  }
+  // Fallback: the derivative-free path from the best point the gradient algorithm found.
+  const Eigen::VectorXd from = std::isfinite(data.best_value) ? data.best : start;
+  OptimiserResult fallback = maximise(objective, from, lower, upper, step, config, seed);
+  fallback.gradient_evaluations = data.evaluations;
+  fallback.gradient_fallback = true;
+  if (std::isfinite(data.best_value) && !(fallback.value >= data.best_value)) {
+    fallback.x = data.best;
+    fallback.value = data.best_value;
+    fallback.ok = true;
+  }
+  return fallback;
 }
 
 }  // namespace lensmc

@@ -1,13 +1,26 @@
 #pragma once
 /// @file optimiser.hpp
-/// Derivative-free pre-optimisation with NLopt: a Powell-type conjugate-direction search
-/// capped at a few evaluations, then a downhill simplex (Sect. 2.3 of the paper).
+/// Pre-optimisation with NLopt: by default derivative-free, a Powell-type conjugate-direction
+/// search capped at a few evaluations, then a downhill simplex (Sect. 2.3 of the paper);
+/// optionally a bound-constrained gradient algorithm, with the derivative-free path as its
+/// fallback.
 
 #include <Eigen/Core>
 
 #include <functional>
 
 namespace lensmc {
+
+/// Bound-constrained gradient algorithms of NLopt that the maximiser can use.
+enum class GradientAlgorithm : int {
+  none = 0,     ///< derivative-free only (the paper's path)
+  lbfgs = 1,    ///< NLopt LD_LBFGS: limited-memory quasi-Newton
+  tnewton = 2,  ///< NLopt LD_TNEWTON_PRECOND_RESTART: preconditioned truncated Newton
+  slsqp = 3,    ///< NLopt LD_SLSQP: sequential quadratic programming
+};
+
+/// Name of an algorithm ("none", "lbfgs", "tnewton", "slsqp").
+const char* to_string(GradientAlgorithm algorithm);
 
 /// Settings of the two-stage maximiser.
 struct OptimiserConfig {
@@ -23,6 +36,14 @@ struct OptimiserConfig {
   /// while a run still improves ln L by more than 10 × tolerance: simplices collapse in
   /// many dimensions (joint fits have 7 per object) and stop short of the maximum.
   int simplex_restarts = 3;
+  /// Gradient algorithm for maximise() calls that are given a gradient; none (the default)
+  /// keeps the derivative-free path, bit for bit.
+  GradientAlgorithm gradient_algorithm = GradientAlgorithm::none;
+  /// Value-and-gradient evaluations allowed to the gradient algorithm.
+  int gradient_evaluations = 150;
+  /// The gradient algorithm stops when one step changes ln L by less than this (absolute),
+  /// or moves every parameter by less than 1e-6 of its initial step.
+  double gradient_tolerance = 1e-4;
 
   /// Throw InvalidArgument naming the first field that is out of range.
   void validate() const;
@@ -34,13 +55,33 @@ struct OptimiserResult {
   double value = -INFINITY;  ///< objective there
   int evaluations = 0;       ///< objective calls made
   bool ok = false;           ///< a finite value was found
+  int gradient_evaluations = 0;    ///< value-and-gradient calls made
+  /// The gradient algorithm was asked for but not used to the end: a value or gradient was
+  /// not finite, or it stopped without a finite value, so the derivative-free path ran from
+  /// the best point it had. Informational: the result is the derivative-free one.
+  bool gradient_fallback = false;
 };
+
+/// An objective with its gradient: returns f(x) and writes ∂f/∂x_i into gradient[i].
+using GradientObjective = std::function<double(const double* x, double* gradient)>;
 
 /// Maximise `objective` inside the box [lower, upper] from `start`, with initial step sizes
 /// `step`. Non-finite objective values count as -inf (the point is avoided, never returned).
 /// `seed` seeds the random steps of the Powell stage, so the result depends on the inputs
 /// only. Throws InvalidArgument for inconsistent sizes or a start outside the box.
 OptimiserResult maximise(const std::function<double(const double*)>& objective,
+                         const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
+                         const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
+                         const OptimiserConfig& config, unsigned long seed);
+
+/// As maximise() above, with a gradient. When config.gradient_algorithm is none, or
+/// `value_and_gradient` is empty, this is exactly the derivative-free maximise(objective, ...).
+/// Otherwise the gradient algorithm runs in the box, on parameters scaled by `step` (so that
+/// shapes and fluxes are of one scale to it); if it meets a non-finite value or gradient, or
+/// ends without a finite value, the derivative-free path runs from the best point found and
+/// gradient_fallback is set. `objective` (value only) is used by that path alone.
+OptimiserResult maximise(const std::function<double(const double*)>& objective,
+                         const GradientObjective& value_and_gradient,
                          const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
                          const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
                          const OptimiserConfig& config, unsigned long seed);

@@ -9,6 +9,7 @@
 /// bit-identical whatever the order, process or number of threads.
 
 #include <cstdint>
+#include <limits>
 #include <string>
 
 #include <Eigen/Core>
@@ -34,6 +35,15 @@ class LogTarget {
   /// evaluated: the sampler rejects the point. (NaN and +inf are treated as -inf, and
   /// flagged.)
   virtual double log_likelihood(const double* x) = 0;
+  /// Whether log_likelihood_gradient() is implemented; the default is no.
+  virtual bool has_gradient() const { return false; }
+  /// ln p(D | x) as log_likelihood() returns it, and its gradient, dimension() entries, into
+  /// `gradient`, for gradient-based optimisers; every entry NaN where it is not finite. The
+  /// default, for targets without a gradient, evaluates the value and reports NaN entries.
+  virtual double log_likelihood_gradient(const double* x, double* gradient) {
+    for (int i = 0; i < dimension(); ++i) gradient[i] = std::numeric_limits<double>::quiet_NaN();
+    return log_likelihood(x);
+  }
 };
 
 /// Which algorithm TemperedSampler::run uses.
