@@ -19,12 +19,12 @@ inline __m256d complex_multiply(__m256d a, __m256d b) {
   return _mm256_addsub_pd(_mm256_mul_pd(a, b_re), _mm256_mul_pd(a_swapped, b_im));
 }
 
-/// Real and imaginary parts of four complex values held as pairs (0, 1) and (2, 3), in
-/// frequency order.
+/// Real and imaginary parts of four complex values held as pairs (0, 1) and (2, 3), in the
+/// lane order (0, 2, 1, 3) that unpacking gives: the loop keeps its per-frequency vectors
+/// (mx, κ, templates) in that order too, which saves the cross-lane permutes.
 inline void split(__m256d u01, __m256d u23, __m256d& re, __m256d& im) {
-  // unpack gives lanes (0, 2, 1, 3); the permute puts them back in order.
-  re = _mm256_permute4x64_pd(_mm256_unpacklo_pd(u01, u23), 0b11011000);
-  im = _mm256_permute4x64_pd(_mm256_unpackhi_pd(u01, u23), 0b11011000);
+  re = _mm256_unpacklo_pd(u01, u23);
+  im = _mm256_unpackhi_pd(u01, u23);
 }
 
 /// Template values and κ-derivatives of both components at four κ, from the render table's
@@ -70,7 +70,7 @@ double horizontal_sum(__m256d v) {
 GradientSums gradient_avx2(const GradientInputs& in) {
   const __m256d inverse_step = _mm256_set1_pd(in.inverse_step);
   const __m256d top = _mm256_set1_pd(static_cast<double>(in.intervals));
-  const __m256d lane = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
+  const __m256d lane = _mm256_set_pd(3.0, 1.0, 2.0, 0.0);  // frequencies j + (0, 2, 1, 3)
   const __m256d zero = _mm256_setzero_pd(), half = _mm256_set1_pd(0.5);
   const __m256d flux_d = _mm256_set1_pd(in.flux_disc), flux_b = _mm256_set1_pd(in.flux_bulge);
   const bool shared_psf = in.weights_bulge == in.weights_disc;

@@ -53,13 +53,15 @@ void set_up_fourier_sums(std::size_t n, const std::vector<double>& wd, std::vect
 
 
 /// The adjoint of an exposure with uniform weight w: G = c conj(D̂ - w M̂) from the model's
-/// half-spectrum M̂ (`model`, interleaved; `out` may be `model`).
+/// half-spectrum M̂ = a X + b Y (interleaved; `out` may be `x`, and `y` null when b = 0).
 void uniform_adjoint(const std::vector<double>& dhat, const std::vector<double>& parseval,
-                     double w, const double* model, double* out) {
+                     double w, double a, const double* x, double b, const double* y,
+                     double* out) {
   for (std::size_t i = 0; i < dhat.size(); i += 2) {
-    const double rr = dhat[i] - w * model[i], ri = dhat[i + 1] - w * model[i + 1];
-    out[i] = parseval[i] * rr;
-    out[i + 1] = -parseval[i + 1] * ri;
+    const double mr = y ? a * x[i] + b * y[i] : a * x[i];
+    const double mi = y ? a * x[i + 1] + b * y[i + 1] : a * x[i + 1];
+    out[i] = parseval[i] * (dhat[i] - w * mr);
+    out[i + 1] = -parseval[i + 1] * (dhat[i + 1] - w * mi);
   }
 }
 
@@ -277,9 +279,8 @@ double Likelihood::marginal_gradient(const GalaxyParams& params, LikelihoodWorks
       auto* adjoint = reinterpret_cast<double*>(rw.spectrum(0));
       if (uniform_weight_[e] > 0.0) {
         const auto* bulge = reinterpret_cast<const double*>(rw.spectrum(1));
-        for (std::size_t i = 0; i < parseval_[e].size(); ++i)
-          adjoint[i] = fd * adjoint[i] + fb * bulge[i];
-        uniform_adjoint(data_spectrum_[e], parseval_[e], uniform_weight_[e], adjoint, adjoint);
+        uniform_adjoint(data_spectrum_[e], parseval_[e], uniform_weight_[e], fd, adjoint, fb,
+                        bulge, adjoint);
       } else {
         double* residual = rw.image(0);
         const double* image_b = rw.image(1);
@@ -310,7 +311,8 @@ double Likelihood::joint_gradient(const GalaxyParams* params, const double* flux
     const std::complex<double>* adjoint;
     if (uniform_weight_[e] > 0.0) {
       double* model = ws.spectrum_[e].data();
-      uniform_adjoint(data_spectrum_[e], parseval_[e], uniform_weight_[e], model, model);
+      uniform_adjoint(data_spectrum_[e], parseval_[e], uniform_weight_[e], 1.0, model, 0.0,
+                      nullptr, model);
       adjoint = reinterpret_cast<const std::complex<double>*>(model);
     } else {
       double* residual = rw.image(0);

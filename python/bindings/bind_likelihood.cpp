@@ -91,7 +91,36 @@ void bind_likelihood(py::module_& m) {
             LikelihoodWorkspace ws(l);
             return l.joint(params.data(), fluxes.data(), ws);
           },
-          py::arg("params"), py::arg("fluxes"));
+          py::arg("params"), py::arg("fluxes"))
+      .def(
+          "marginal_gradient",
+          [](const Likelihood& l, const GalaxyParams& p) {
+            LikelihoodWorkspace ws(l);
+            FluxSolution s;
+            py::array_t<double> gradient(Likelihood::kMarginalParameters);
+            const double value = l.marginal_gradient(p, ws, gradient.mutable_data(), &s);
+            return py::make_tuple(value, gradient, s);
+          },
+          py::arg("params"),
+          "Flux-marginalised ln L, its gradient in (e1, e2, re, du, dv) (all NaN where not "
+          "finite) and the flux solution.")
+      .def(
+          "joint_gradient",
+          [](const Likelihood& l, const std::vector<GalaxyParams>& params,
+             const std::vector<double>& fluxes) {
+            if (static_cast<int>(params.size()) != l.objects())
+              throw InvalidArgument("params: need one entry per object");
+            if (static_cast<int>(fluxes.size()) != 2 * l.objects())
+              throw InvalidArgument("fluxes: need (disc, bulge) per object");
+            LikelihoodWorkspace ws(l);
+            py::array_t<double> gradient({l.objects(), Likelihood::kJointParameters});
+            const double value =
+                l.joint_gradient(params.data(), fluxes.data(), ws, gradient.mutable_data());
+            return py::make_tuple(value, gradient);
+          },
+          py::arg("params"), py::arg("fluxes"),
+          "Joint ln L and its gradient, one row (e1, e2, re, du, dv, flux_disc, flux_bulge) "
+          "per object (all NaN where not finite).");
 }
 
 }  // namespace lensmc::python
