@@ -5,8 +5,12 @@
 // timed in alternating blocks, so both see the same machine; each figure is the median over
 // the blocks of the wall time per call. Prints one JSON object per line.
 //
-// Usage: gradient_timing [--seconds S] [--only ...]
+// Usage: gradient_timing [--seconds S] [--optimiser K] [--only ...]
 //   --seconds S   time per configuration and kind (default 0.4)
+//   --optimiser K  instead: K simulated galaxies (96 px, 1 exposure, masked), the MAP by the
+//                 default derivative-free path and by each gradient algorithm: calls, time,
+//                 and the distance of each MAP from a tightly converged reference in units
+//                 of the posterior σ (from the Hessian of the analytic gradient).
 //   --only STAMP EXPOSURES masked|uniform MODE [CALLS]
 //                 run one configuration for profiling (e.g. under valgrind --tool=callgrind):
 //                 CALLS (default 2000) calls of MODE value|gradient|both, no timing output.
@@ -16,7 +20,10 @@
 // 4 exposures have 4 PSFs and 4 positions, as dithered exposures do.
 #include <lensmc/lensmc.hpp>
 #include <lensmc/likelihood.hpp>
+#include <lensmc/optimiser.hpp>
 #include <lensmc/rng.hpp>
+
+#include <Eigen/Dense>
 
 #include <algorithm>
 #include <chrono>
@@ -222,6 +229,102 @@ void run_joint(int stamp, int exposures, bool masked, double seconds) {
   std::fflush(stdout);
 }
 
+void run_optimiser(int galaxies) {
+  lensmc::Rng rng(777);
+  const lensmc::GradientAlgorithm algorithms[] = {lensmc::GradientAlgorithm::none,
+                                                  lensmc::GradientAlgorithm::lbfgs,
+                                                  lensmc::GradientAlgorithm::tnewton,
+                                                  lensmc::GradientAlgorithm::slsqp};
+  for (int g = 0; g < galaxies; ++g) {
+    // A galaxy of the simulated population: |e| ≤ 0.5, r_e 0.15-0.6", B/T 0-0.5, SNR 10-200.
+    const double e = 0.5 * std::sqrt(rng.uniform()), angle = 6.283185307179586 * rng.uniform();
+    const double re = 0.15 * std::pow(4.0, rng.uniform()), bt = 0.5 * rng.uniform();
+    const double snr = 10.0 * std::pow(20.0, rng.uniform());
+    const lensmc::GalaxyParams truth{e * std::cos(angle), e * std::sin(angle), re, 0.01, -0.01};
+    Setup s = make_setup(96, 1, true, 1);
+    {
+      // Re-render the data for this galaxy at this SNR (make_setup's galaxy is fixed).
+      lensmc::ExposureStamp& x = s.exposures[0];
+      std::vector<double> weight = x.weight;
+      x.weight.assign(weight.size(), 1.0);
+      x.data.assign(weight.size(), 0.0);
+      const lensmc::Likelihood model_only(s.bank, {x});
+      lensmc::LikelihoodWorkspace ws(model_only);
+      std::vector<double> model(x.data.size());
+      const double unit[2] = {1.0 - bt, bt};
+      model_only.model(&truth, unit, 0, ws, model.data());
+      double norm = 0.0;
+      for (double m : model) norm += m * m;
+      const double flux = snr / std::sqrt(norm);  // optimal SNR with σ = 1
+      for (std::size_t i = 0; i < model.size(); ++i) x.data[i] = flux * model[i] + rng.normal();
+      x.weight = weight;
+    }
+    const lensmc::Likelihood l(s.bank, s.exposures);
+    lensmc::LikelihoodWorkspace ws(l);
+    long values = 0, gradients = 0;
+    auto value = [&](const double* p) {
+      ++values;
+      return l.marginal({p[0], p[1], p[2], p[3], p[4]}, ws);
+    };
+    auto both = [&](const double* p, double* gradient) {
+      ++gradients;
+      return l.marginal_gradient({p[0], p[1], p[2], p[3], p[4]}, ws, gradient);
+    };
+    Eigen::VectorXd start(5), lower(5), upper(5), step(5);
+    start << 0.0, 0.0, 1.3 * re, 0.0, 0.0;
+    lower << -0.7, -0.7, 0.0, -0.3, -0.3;  // |e| < 1 everywhere in the box
+    upper << 0.7, 0.7, 2.0, 0.3, 0.3;
+    step << 0.1, 0.1, 0.1, 0.05, 0.05;
+    lensmc::OptimiserConfig tight;
+    tight.tolerance = 1e-9;
+    tight.simplex_evaluations = 4000;
+    tight.simplex_restarts = 10;
+    // The reference: the better of a tightly converged simplex and a tightly converged L-BFGS.
+    lensmc::OptimiserResult reference = lensmc::maximise(value, start, lower, upper, step, tight, 5);
+    lensmc::OptimiserConfig tight_lbfgs;
+    tight_lbfgs.gradient_algorithm = lensmc::GradientAlgorithm::lbfgs;
+    tight_lbfgs.gradient_tolerance = 1e-10;
+    tight_lbfgs.gradient_evaluations = 2000;
+    const lensmc::OptimiserResult polished =
+        lensmc::maximise(value, both, reference.x, lower, upper, step, tight_lbfgs, 5);
+    if (polished.ok && polished.value > reference.value) reference = polished;
+    // σ from -H⁻¹, H by central differences of the analytic gradient at the reference.
+    Eigen::MatrixXd h(5, 5);
+    for (int i = 0; i < 5; ++i) {
+      Eigen::VectorXd p = reference.x, q = reference.x;
+      p[i] += 1e-5;
+      q[i] -= 1e-5;
+      if (q[i] < lower[i]) {  // one-sided at a bound
+        q[i] = reference.x[i];
+        p[i] += 1e-5;
+      }
+      double gp[5], gq[5];
+      both(p.data(), gp);
+      both(q.data(), gq);
+      for (int j = 0; j < 5; ++j) h(j, i) = (gp[j] - gq[j]) / 2e-5;
+    }
+    const Eigen::MatrixXd covariance = -(0.5 * (h + h.transpose())).inverse();
+    for (lensmc::GradientAlgorithm algorithm : algorithms) {
+      lensmc::OptimiserConfig config;
+      config.gradient_algorithm = algorithm;
+      values = gradients = 0;
+      const auto t0 = Clock::now();
+      const lensmc::OptimiserResult r = lensmc::maximise(value, both, start, lower, upper, step, config, 5);
+      const double ms = 1e3 * seconds_since(t0);
+      double worst = 0.0;
+      for (int i = 0; i < 5; ++i)
+        worst = std::max(worst, std::abs(r.x[i] - reference.x[i]) / std::sqrt(covariance(i, i)));
+      std::printf(
+          "{\"galaxy\": %d, \"snr\": %.1f, \"re\": %.3f, \"algorithm\": \"%s\", "
+          "\"value_calls\": %ld, \"gradient_calls\": %ld, \"ms\": %.3f, "
+          "\"max_offset_sigma\": %.4f, \"delta_lnl\": %.3g, \"fallback\": %s}\n",
+          g, snr, re, lensmc::to_string(algorithm), values, gradients, ms, worst,
+          reference.value - r.value, r.gradient_fallback ? "true" : "false");
+      std::fflush(stdout);
+    }
+  }
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -230,6 +333,9 @@ int main(int argc, char** argv) {
     const std::string arg = argv[a];
     if (arg == "--seconds" && a + 1 < argc) {
       seconds = std::atof(argv[++a]);
+    } else if (arg == "--optimiser" && a + 1 < argc) {
+      run_optimiser(std::atoi(argv[++a]));
+      return 0;
     } else if (arg == "--only" && a + 4 < argc) {
       const int stamp = std::atoi(argv[a + 1]), exposures = std::atoi(argv[a + 2]);
       const bool masked = std::string(argv[a + 3]) == "masked";

@@ -2,6 +2,7 @@
 
 #include <nlopt.h>
 
+#include <algorithm>
 #include <cmath>
 
 #include "lensmc/errors.hpp"
@@ -56,6 +57,8 @@ struct GradientObjectiveData {
   const GradientObjective* function;
   const Eigen::VectorXd* origin;
   const Eigen::VectorXd* scale;
+  const Eigen::VectorXd* lower;  // x is clamped into the box: start + step y may round out
+  const Eigen::VectorXd* upper;
   Eigen::VectorXd x, gradient;
   nlopt_opt opt = nullptr;
   int evaluations = 0;
@@ -67,7 +70,8 @@ struct GradientObjectiveData {
 double minimised_with_gradient(unsigned n, const double* y, double* gradient, void* data) {
   auto* d = static_cast<GradientObjectiveData*>(data);
   ++d->evaluations;
-  for (unsigned i = 0; i < n; ++i) d->x[i] = (*d->origin)[i] + (*d->scale)[i] * y[i];
+  for (unsigned i = 0; i < n; ++i)
+    d->x[i] = std::clamp((*d->origin)[i] + (*d->scale)[i] * y[i], (*d->lower)[i], (*d->upper)[i]);
   const double value = (*d->function)(d->x.data(), d->gradient.data());
   bool finite = std::isfinite(value);
   for (unsigned i = 0; i < n && finite; ++i) finite = std::isfinite(d->gradient[i]);
@@ -142,6 +146,7 @@ void OptimiserConfig::validate() const {
   require(algorithm >= 0 && algorithm <= 3, "optimiser.gradient_algorithm",
           "must be none, lbfgs, tnewton or slsqp");
   require(gradient_evaluations >= 1, "optimiser.gradient_evaluations", "must be >= 1");
+  require(gradient_restarts >= 0, "optimiser.gradient_restarts", "must be >= 0");
   require(std::isfinite(gradient_tolerance) && gradient_tolerance > 0,
           "optimiser.gradient_tolerance", "must be positive");
 }
@@ -184,40 +189,55 @@ OptimiserResult maximise(const std::function<double(const double*)>& objective,
     return maximise(objective, start, lower, upper, step, config, seed);
   check_box(start, lower, upper, step);
   const Eigen::Index n = start.size();
-  // Work in y = (x - start) / step: every parameter moves by O(1) per unit of y, which
-  // the quasi-Newton line searches and the truncated Newton's first steps assume.
-  Eigen::VectorXd y = Eigen::VectorXd::Zero(n), y_lower(n), y_upper(n);
-  for (Eigen::Index i = 0; i < n; ++i) {
-    y_lower[i] = (lower[i] - start[i]) / step[i];
-    y_upper[i] = (upper[i] - start[i]) / step[i];
-  }
   GradientObjectiveData data;
   data.function = &value_and_gradient;
-  data.origin = &start;
   data.scale = &step;
+  data.lower = &lower;
+  data.upper = &upper;
   data.x.resize(n);
   data.gradient.resize(n);
-  const nlopt_opt opt =
-      nlopt_create(nlopt_gradient_algorithm(config.gradient_algorithm), static_cast<unsigned>(n));
-  if (!opt) throw Error("NLopt could not create an optimiser");
-  data.opt = opt;
-  nlopt_set_lower_bounds(opt, y_lower.data());
-  nlopt_set_upper_bounds(opt, y_upper.data());
-  nlopt_set_maxeval(opt, config.gradient_evaluations);
-  nlopt_set_ftol_abs(opt, config.gradient_tolerance);
-  nlopt_set_xtol_abs1(opt, 1e-6);
-  nlopt_set_min_objective(opt, minimised_with_gradient, &data);
-  double value = 0.0;
-  const nlopt_result status = nlopt_optimize(opt, y.data(), &value);
-  nlopt_destroy(opt);
-
-  OptimiserResult result;
-  result.gradient_evaluations = data.evaluations;
-  // Roundoff-limited is how the quasi-Newton methods often end at a maximum: the line
-  // search can no longer improve on rounding. It is a result, not a failure.
-  const bool finished = !data.non_finite && std::isfinite(data.best_value) &&
-                        (status > 0 || status == NLOPT_ROUNDOFF_LIMITED);
-  if (finished) {
+  // Each run starts afresh from the best point so far: a quasi-Newton model built across a
+  // kink of the flux fit (where its active set changes) can stall a run short of the top.
+  Eigen::VectorXd origin = start;
+  bool failed = false;
+  for (int run = 0; run <= config.gradient_restarts; ++run) {
+    const int budget = config.gradient_evaluations - data.evaluations;
+    if (budget <= 0) break;
+    // Work in y = (x - origin) / step: every parameter moves by O(1) per unit of y, which
+    // the quasi-Newton line searches and the truncated Newton's first steps assume.
+    Eigen::VectorXd y = Eigen::VectorXd::Zero(n), y_lower(n), y_upper(n);
+    for (Eigen::Index i = 0; i < n; ++i) {
+      y_lower[i] = (lower[i] - origin[i]) / step[i];
+      y_upper[i] = (upper[i] - origin[i]) / step[i];
+    }
+    data.origin = &origin;
+    const nlopt_opt opt = nlopt_create(nlopt_gradient_algorithm(config.gradient_algorithm),
+                                       static_cast<unsigned>(n));
+    if (!opt) throw Error("NLopt could not create an optimiser");
+    data.opt = opt;
+    nlopt_set_lower_bounds(opt, y_lower.data());
+    nlopt_set_upper_bounds(opt, y_upper.data());
+    nlopt_set_maxeval(opt, budget);
+    nlopt_set_ftol_abs(opt, config.gradient_tolerance);
+    nlopt_set_xtol_abs1(opt, 1e-6);
+    nlopt_set_min_objective(opt, minimised_with_gradient, &data);
+    const double before = data.best_value;
+    double value = 0.0;
+    const nlopt_result status = nlopt_optimize(opt, y.data(), &value);
+    nlopt_destroy(opt);
+    // Roundoff-limited is how the quasi-Newton methods often end at a maximum: the line
+    // search can no longer improve on rounding. It is a result, not a failure.
+    if (data.non_finite || !std::isfinite(data.best_value) ||
+        !(status > 0 || status == NLOPT_ROUNDOFF_LIMITED)) {
+      failed = true;
+      break;
+    }
+    if (run > 0 && !(data.best_value > before + 10.0 * config.gradient_tolerance)) break;
+    origin = data.best;
+  }
+  if (!failed) {
+    OptimiserResult result;
+    result.gradient_evaluations = data.evaluations;
     result.ok = true;
     result.x = data.best;
     result.value = data.best_value;

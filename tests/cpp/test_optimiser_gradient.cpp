@@ -110,6 +110,27 @@ TEST(OptimiserGradient, MaximumOnABound) {
   }
 }
 
+TEST(OptimiserGradient, RestartsNeverMakeTheResultWorse) {
+  const Bowl f;
+  const Box box;
+  auto value = [&](const double* x) { return f.value(x); };
+  auto both = [&](const double* x, double* g) { return f.value_and_gradient(x, g); };
+  for (GradientAlgorithm algorithm : kAlgorithms) {
+    OptimiserConfig config;
+    config.gradient_algorithm = algorithm;
+    config.gradient_tolerance = 1.0;  // stop early, so that a restart has work to do
+    const OptimiserResult once =
+        lensmc::maximise(value, both, box.start, box.lower, box.upper, box.step, config, 1);
+    config.gradient_restarts = 3;
+    const OptimiserResult restarted =
+        lensmc::maximise(value, both, box.start, box.lower, box.upper, box.step, config, 1);
+    SCOPED_TRACE(lensmc::to_string(algorithm));
+    EXPECT_GE(restarted.value, once.value);
+    EXPECT_GE(restarted.gradient_evaluations, once.gradient_evaluations);
+    EXPECT_LE(restarted.gradient_evaluations, config.gradient_evaluations);
+  }
+}
+
 TEST(OptimiserGradient, DefaultIsTheDerivativeFreePathBitForBit) {
   const Bowl f;
   const Box box;
@@ -183,6 +204,10 @@ TEST(OptimiserGradient, RejectsBadSettings) {
   config.gradient_tolerance = -1.0;
   lensmc::testing::expect_invalid_argument_naming([&] { config.validate(); },
                                                   "optimiser.gradient_tolerance");
+  config = OptimiserConfig{};
+  config.gradient_restarts = -1;
+  lensmc::testing::expect_invalid_argument_naming([&] { config.validate(); },
+                                                  "optimiser.gradient_restarts");
   config = OptimiserConfig{};
   config.gradient_algorithm = static_cast<GradientAlgorithm>(9);
   lensmc::testing::expect_invalid_argument_naming([&] { config.validate(); },

@@ -44,6 +44,11 @@ struct OptimiserConfig {
   /// The gradient algorithm stops when one step changes ln L by less than this (absolute),
   /// or moves every parameter by less than 1e-6 of its initial step.
   double gradient_tolerance = 1e-4;
+  /// Restart the gradient algorithm from its best point, with a fresh model of the
+  /// curvature, up to this many times while a run still improves ln L by more than
+  /// 10 × gradient_tolerance. Off by default: on simulated stamps a restart cost 5-10 calls
+  /// and never moved the result (an L-BFGS run that stops short stops at a local maximum).
+  int gradient_restarts = 0;
 
   /// Throw InvalidArgument naming the first field that is out of range.
   void validate() const;
