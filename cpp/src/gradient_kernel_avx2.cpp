@@ -27,8 +27,9 @@ inline void split(__m256d u01, __m256d u23, __m256d& re, __m256d& im) {
   im = _mm256_unpackhi_pd(u01, u23);
 }
 
-/// Template values and κ-derivatives of both components at four κ, from the render table's
-/// rows (disc cubic, bulge cubic), loaded whole and transposed into coefficient vectors.
+/// Template values and κ-derivatives (in units of the table's step) of both components at
+/// four κ, from the render table's rows (disc cubic, bulge cubic), loaded whole and
+/// transposed into coefficient vectors.
 inline void interpolate4(const double* table, __m256d kappa, __m256d inverse_step, __m256d top,
                          __m256d& td, __m256d& tb, __m256d& dtd, __m256d& dtb) {
   const __m256d t = _mm256_min_pd(_mm256_mul_pd(kappa, inverse_step), top);
@@ -50,10 +51,9 @@ inline void interpolate4(const double* table, __m256d kappa, __m256d inverse_ste
     const __m256d c3 = _mm256_permute2f128_pd(t1, t3, 0x31);
     value = _mm256_add_pd(
         c0, _mm256_mul_pd(f, _mm256_add_pd(c1, _mm256_mul_pd(f, _mm256_add_pd(c2, _mm256_mul_pd(f, c3))))));
-    slope = _mm256_mul_pd(
-        inverse_step,
-        _mm256_add_pd(c1, _mm256_mul_pd(f, _mm256_add_pd(_mm256_mul_pd(two, c2),
-                                                          _mm256_mul_pd(f, _mm256_mul_pd(three, c3))))));
+    // dT/dκ without its factor inverse_step, which the caller applies to the sums.
+    slope = _mm256_add_pd(c1, _mm256_mul_pd(f, _mm256_add_pd(_mm256_mul_pd(two, c2),
+                                                              _mm256_mul_pd(f, _mm256_mul_pd(three, c3)))));
   };
   cubic(0, td, dtd);
   cubic(4, tb, dtb);
@@ -111,10 +111,17 @@ GradientSums gradient_avx2(const GradientInputs& in) {
       }
       __m256d td, tb, dtd, dtb;
       interpolate4(in.table, kappa, inverse_step, top, td, tb, dtd, dtb);
-      const __m256d radial = _mm256_add_pd(_mm256_mul_pd(flux_d, _mm256_mul_pd(dtd, udr)),
-                                           _mm256_mul_pd(flux_b, _mm256_mul_pd(dtb, ubr)));
-      const __m256d shift = _mm256_add_pd(_mm256_mul_pd(flux_d, _mm256_mul_pd(td, udi)),
-                                          _mm256_mul_pd(flux_b, _mm256_mul_pd(tb, ubi)));
+      // With one PSF for both components u_b = u_d: combine the templates first.
+      const __m256d radial =
+          shared_psf ? _mm256_mul_pd(udr, _mm256_add_pd(_mm256_mul_pd(flux_d, dtd),
+                                                        _mm256_mul_pd(flux_b, dtb)))
+                     : _mm256_add_pd(_mm256_mul_pd(flux_d, _mm256_mul_pd(dtd, udr)),
+                                     _mm256_mul_pd(flux_b, _mm256_mul_pd(dtb, ubr)));
+      const __m256d shift =
+          shared_psf ? _mm256_mul_pd(udi, _mm256_add_pd(_mm256_mul_pd(flux_d, td),
+                                                        _mm256_mul_pd(flux_b, tb)))
+                     : _mm256_add_pd(_mm256_mul_pd(flux_d, _mm256_mul_pd(td, udi)),
+                                     _mm256_mul_pd(flux_b, _mm256_mul_pd(tb, ubi)));
       // κ = 0 only at m = 0, where ∂κ²/∂e vanishes too: mask the 0.5/0 lane to 0.
       const __m256d positive = _mm256_cmp_pd(kappa, zero, _CMP_GT_OQ);
       const __m256d scaled =
@@ -144,9 +151,9 @@ GradientSums gradient_avx2(const GradientInputs& in) {
     p += static_cast<std::size_t>(frequencies.length);
   }
   GradientSums s;
-  s.e1 = horizontal_sum(a_e1) + tail.e1;
-  s.e2 = horizontal_sum(a_e2) + tail.e2;
-  s.size = horizontal_sum(a_size) + tail.size;
+  s.e1 = in.inverse_step * horizontal_sum(a_e1) + tail.e1;
+  s.e2 = in.inverse_step * horizontal_sum(a_e2) + tail.e2;
+  s.size = in.inverse_step * horizontal_sum(a_size) + tail.size;
   s.du = horizontal_sum(a_du) + tail.du;
   s.dv = horizontal_sum(a_dv) + tail.dv;
   s.flux_disc = horizontal_sum(a_fd) + tail.flux_disc;

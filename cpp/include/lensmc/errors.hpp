@@ -28,6 +28,11 @@ namespace detail {
 inline void require(bool condition, const char* name, const std::string& why) {
   if (!condition) throw InvalidArgument(std::string(name) + ": " + why);
 }
+/// The same for a literal reason: builds no std::string unless it throws, so the checks in
+/// the render and likelihood hot paths allocate nothing.
+inline void require(bool condition, const char* name, const char* why) {
+  if (!condition) throw InvalidArgument(std::string(name) + ": " + why);
+}
 }  // namespace detail
 
 }  // namespace lensmc
