@@ -195,6 +195,13 @@ void bind_config(py::module_& m) {
       .value("tempered_metropolis", SamplerKind::tempered_metropolis)
       .value("affine_ensemble", SamplerKind::affine_ensemble)
       .value("parallel_tempering", SamplerKind::parallel_tempering);
+  py::enum_<GradientAlgorithm>(m, "GradientAlgorithm",
+                               "The gradient algorithm of an OptimiserConfig (none: "
+                               "derivative-free).")
+      .value("none", GradientAlgorithm::none)
+      .value("lbfgs", GradientAlgorithm::lbfgs)
+      .value("tnewton", GradientAlgorithm::tnewton)
+      .value("slsqp", GradientAlgorithm::slsqp);
 
   // Nested configs first: MeasureConfig's getters return them.
   py::class_<Prior> prior(m, "Prior", "Bounds of the flat prior; the paper's defaults.");

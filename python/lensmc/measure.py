@@ -17,7 +17,7 @@ from ._arrays import as_image, as_jacobian
 from .errors import InvalidArgumentError
 from .rendering import PSFConvolver, TemplateBank
 
-__all__ = ["Exposure", "MeasureConfig", "SamplerKind", "MEASUREMENT_FLAGS", "FLAGS_VERSION",
+__all__ = ["Exposure", "MeasureConfig", "SamplerKind", "GradientAlgorithm", "MEASUREMENT_FLAGS", "FLAGS_VERSION",
            "PIPELINE_FLAGS_VERSION", "FLAG_TABLE", "MEASUREMENT_RECORD", "PARAMETER_NAMES",
            "empty_measurement", "measure_group", "model_images"]
 
@@ -26,6 +26,8 @@ __all__ = ["Exposure", "MeasureConfig", "SamplerKind", "MEASUREMENT_FLAGS", "FLA
 MeasureConfig = _core.MeasureConfig
 #: The MCMC samplers (``config.sampler.kind``).
 SamplerKind = _core.SamplerKind
+#: The gradient algorithms of the pre-optimisation (``config.optimiser.gradient_algorithm``).
+GradientAlgorithm = _core.GradientAlgorithm
 #: The library's field table of a measured object, one dict per field (key, column, dtype,
 #: unit, description, owner, kind); :mod:`lensmc.record` presents it.
 MEASUREMENT_RECORD = tuple(dict(field) for field in _core.MEASUREMENT_RECORD)
