@@ -7,7 +7,7 @@ import collections.abc
 import numpy
 import numpy.typing
 import typing
-__all__: list[str] = ['ConvolverConfig', 'EMPTY_MEASUREMENT', 'ExposureStamp', 'FLAGS_VERSION', 'FLAG_TABLE', 'FluxSolution', 'GalaxyParams', 'GalaxyRenderer', 'InvalidArgumentError', 'JOINT_STRIDE', 'Jacobian', 'LensMCError', 'Likelihood', 'MARGINAL_STRIDE', 'MEASUREMENT_RECORD', 'MeasureConfig', 'OptimiserConfig', 'PARAMETER_NAMES', 'PIPELINE_FLAGS_VERSION', 'PSFConvolver', 'Prior', 'ProfileConfig', 'SamplerConfig', 'SamplerKind', 'TemplateBank', 'measure_group']
+__all__: list[str] = ['ConvolverConfig', 'EMPTY_MEASUREMENT', 'ExposureStamp', 'FLAGS_VERSION', 'FLAG_TABLE', 'FluxSolution', 'GalaxyParams', 'GalaxyRenderer', 'GradientAlgorithm', 'InvalidArgumentError', 'JOINT_STRIDE', 'Jacobian', 'LensMCError', 'Likelihood', 'MARGINAL_STRIDE', 'MEASUREMENT_RECORD', 'MeasureConfig', 'OptimiserConfig', 'PARAMETER_NAMES', 'PIPELINE_FLAGS_VERSION', 'PSFConvolver', 'Prior', 'ProfileConfig', 'SamplerConfig', 'SamplerKind', 'TemplateBank', 'measure_group']
 class LensMCError(RuntimeError):
     """
     Base class of the errors raised by lensmc.
@@ -50,6 +50,59 @@ class SamplerKind:
         ...
     @typing.overload
     def __ne__(self, other: SamplerKind) -> bool:
+        ...
+    @typing.overload
+    def __ne__(self, other: typing.Any) -> bool:
+        ...
+    def __repr__(self) -> str:
+        ...
+    def __setstate__(self, state: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    def __str__(self) -> str:
+        ...
+    @property
+    def name(self) -> str:
+        ...
+    @property
+    def value(self) -> int:
+        ...
+class GradientAlgorithm:
+    """
+    The gradient algorithm of an OptimiserConfig (none: derivative-free).
+    
+    Members:
+    
+      none
+    
+      lbfgs
+    
+      tnewton
+    
+      slsqp
+    """
+    __members__: typing.ClassVar[dict[str, GradientAlgorithm]]
+    lbfgs: typing.ClassVar[GradientAlgorithm]
+    none: typing.ClassVar[GradientAlgorithm]
+    slsqp: typing.ClassVar[GradientAlgorithm]
+    tnewton: typing.ClassVar[GradientAlgorithm]
+    @typing.overload
+    def __eq__(self, other: GradientAlgorithm) -> bool:
+        ...
+    @typing.overload
+    def __eq__(self, other: typing.Any) -> bool:
+        ...
+    def __getstate__(self) -> int:
+        ...
+    def __hash__(self) -> int:
+        ...
+    def __index__(self) -> int:
+        ...
+    def __init__(self, value: typing.SupportsInt | typing.SupportsIndex) -> None:
+        ...
+    def __int__(self) -> int:
+        ...
+    @typing.overload
+    def __ne__(self, other: GradientAlgorithm) -> bool:
         ...
     @typing.overload
     def __ne__(self, other: typing.Any) -> bool:
@@ -125,7 +178,7 @@ class OptimiserConfig:
     """
     Settings of the two-stage pre-optimisation.
     """
-    FIELDS: typing.ClassVar[tuple] = (('powell_evaluations', 'int', 'Evaluations allowed to the Powell stage (per object); 0 skips it.'), ('simplex_evaluations', 'int', 'Evaluations allowed to the simplex stage (per object); 0 skips it.'), ('tolerance', 'float', 'The simplex stops when a step changes ln L by less than this (absolute).'), ('simplex_restarts', 'int', 'Restarts of the simplex from its best point while a run still improves ln L by more than 10 x tolerance.'))
+    FIELDS: typing.ClassVar[tuple] = (('powell_evaluations', 'int', 'Evaluations allowed to the Powell stage (per object); 0 skips it.'), ('simplex_evaluations', 'int', 'Evaluations allowed to the simplex stage (per object); 0 skips it.'), ('tolerance', 'float', 'The simplex stops when a step changes ln L by less than this (absolute).'), ('simplex_restarts', 'int', 'Restarts of the simplex from its best point while a run still improves ln L by more than 10 x tolerance.'), ('gradient_algorithm', 'GradientAlgorithm', 'Gradient algorithm (none, lbfgs, tnewton, slsqp) where a gradient is given; none keeps the derivative-free path.'), ('gradient_evaluations', 'int', 'Value-and-gradient evaluations allowed to the gradient algorithm.'), ('gradient_tolerance', 'float', 'The gradient algorithm stops when a step changes ln L by less than this.'), ('gradient_restarts', 'int', 'Restarts of the gradient algorithm from its best point while it still improves.'))
     def __getstate__(self) -> dict:
         ...
     def __init__(self) -> None:
@@ -136,6 +189,38 @@ class OptimiserConfig:
         """
         Raise InvalidArgumentError naming the first field that is out of range.
         """
+    @property
+    def gradient_algorithm(self) -> GradientAlgorithm:
+        """
+        Gradient algorithm (none, lbfgs, tnewton, slsqp) where a gradient is given; none keeps the derivative-free path.
+        """
+    @gradient_algorithm.setter
+    def gradient_algorithm(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def gradient_evaluations(self) -> int:
+        """
+        Value-and-gradient evaluations allowed to the gradient algorithm.
+        """
+    @gradient_evaluations.setter
+    def gradient_evaluations(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def gradient_restarts(self) -> int:
+        """
+        Restarts of the gradient algorithm from its best point while it still improves.
+        """
+    @gradient_restarts.setter
+    def gradient_restarts(self, arg1: typing.Any) -> None:
+        ...
+    @property
+    def gradient_tolerance(self) -> float:
+        """
+        The gradient algorithm stops when a step changes ln L by less than this.
+        """
+    @gradient_tolerance.setter
+    def gradient_tolerance(self, arg1: typing.Any) -> None:
+        ...
     @property
     def powell_evaluations(self) -> int:
         """
@@ -636,9 +721,17 @@ class Likelihood:
         ...
     def joint(self, params: collections.abc.Sequence[GalaxyParams], fluxes: collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex]) -> float:
         ...
+    def joint_gradient(self, params: collections.abc.Sequence[GalaxyParams], fluxes: collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex]) -> tuple[float, numpy.typing.NDArray[numpy.float64]]:
+        """
+        Joint ln L and its gradient, one row (e1, e2, re, du, dv, flux_disc, flux_bulge) per object (all NaN where not finite).
+        """
     def marginal(self, params: GalaxyParams) -> tuple[float, FluxSolution]:
         """
         Flux-marginalised ln L of a single object and its flux solution.
+        """
+    def marginal_gradient(self, params: GalaxyParams) -> tuple[float, numpy.typing.NDArray[numpy.float64], FluxSolution]:
+        """
+        Flux-marginalised ln L, its gradient in (e1, e2, re, du, dv) (all NaN where not finite) and the flux solution.
         """
     def model(self, params: collections.abc.Sequence[GalaxyParams], fluxes: collections.abc.Sequence[typing.SupportsFloat | typing.SupportsIndex], exposure: typing.SupportsInt | typing.SupportsIndex) -> numpy.typing.NDArray[numpy.float64]:
         """
