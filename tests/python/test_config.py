@@ -34,6 +34,8 @@ def _changed(kind, default):
         return [[2.0, 0.5], [0.5, 1.0]]
     if kind == "SamplerKind":
         return "parallel_tempering" if default != "parallel_tempering" else "affine_ensemble"
+    if kind == "GradientAlgorithm":
+        return "lbfgs" if default != "lbfgs" else "slsqp"
     raise AssertionError(f"unexpected kind {kind}")
 
 
