@@ -4,7 +4,8 @@
 set -euo pipefail
 
 packages=(g++ cmake make pkg-config libeigen3-dev libfftw3-dev libnlopt-cxx-dev libnlopt-dev
-          libgtest-dev python3-venv)
+          libgtest-dev python3-venv
+          psfex source-extractor)  # the last two make real PSFEx files in the tests
 missing=()
 for p in "${packages[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -46,8 +46,10 @@ def add_measure_parser(subparsers):
                         help="exposure (repeat for several); header: GAIN, EXPTIME, "
                              "ZP/MAGZP/MAGZERO, BIAS, and the WCS")
     inputs.add_argument("--psf", action="append", required=True, metavar="FITS",
-                        help="oversampled PSF image (header OVERSAMP, optional PSFCX/PSFCY); "
-                             "once for all exposures or once per --image")
+                        help="PSF: an oversampled FITS image (header OVERSAMP, optional "
+                             "PSFCX/PSFCY), a FITS PSF grid, a PSFEx .psf or a PIFF file "
+                             "(the type is read from the file); once for all exposures or "
+                             "once per --image")
     inputs.add_argument("--weight", action="append", metavar="FITS",
                         help="inverse-variance map (ADU^-2) per --image")
     inputs.add_argument("--rms", action="append", metavar="FITS",
@@ -67,7 +69,9 @@ def add_measure_parser(subparsers):
     header.add_argument("--exptime", type=float, nargs="+", metavar="S", help="seconds")
     header.add_argument("--bias", type=float, nargs="+", metavar="ADU")
     header.add_argument("--oversampling", type=int, nargs="+", metavar="N",
-                        help="PSF oversampling, one per --psf or one for all")
+                        help="PSF oversampling, one per --psf or one for all (images and "
+                             "grids: overrides OVERSAMP; PSFEx/PIFF: the resampled output, "
+                             "default 3)")
     detect = p.add_argument_group("detection (without --catalog)")
     detect.add_argument("--detect-threshold", type=float, metavar="SIGMA",
                         help="SEP threshold in background rms (default 1.5)")
@@ -251,8 +255,8 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
     """Read the inputs, detect if needed, measure and write; returns the exit status.
 
     `per_image` holds the per-image file and header options, one list each."""
-    from .pipeline import (detect_and_segment, load_exposure, load_psf, measure_catalogue,
-                           write_catalogue)
+    from .pipeline import detect_and_segment, load_exposure, measure_catalogue, write_catalogue
+    from .pipeline.psf_models import load_psf_model
     from .pipeline.detection import detect as sep_detect
     from .pipeline.detection import with_segmentation
 
@@ -263,7 +267,7 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
                                segmentation=p["segmentations"][k], gain=p["gains"][k],
                                exposure_time=p["times"][k], zero_point=p["zero_points"][k],
                                bias=p["biases"][k]) for k in range(n)]
-    psfs = [load_psf(path, oversampling=p["oversampling"][k])
+    psfs = [load_psf_model(path, oversampling=p["oversampling"][k])
             for k, path in enumerate(args.psf)]
     have_segmentation = all(e.segmentation is not None for e in exposures)
     if args.catalog:

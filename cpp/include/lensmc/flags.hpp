@@ -35,12 +35,13 @@ enum PipelineFlag : std::uint32_t {
   kFlagMeasurementError = 1u << 18,   ///< the engine raised an error; see the log
   kFlagPartialCoverage = 1u << 19,    ///< some exposures had no usable stamp
   kFlagNoFlux = 1u << 20,             ///< fitted flux <= 0: MAGNITUDE is NaN
+  kFlagPSFInvalid = 1u << 21,         ///< the PSF model is invalid at the position: not measured
 };
 
 /// Version of the engine's flag definitions (MeasurementFlag).
 inline constexpr int kFlagsVersion = 1;
 /// Version of the pipeline's flag definitions (PipelineFlag).
-inline constexpr int kPipelineFlagsVersion = 2;
+inline constexpr int kPipelineFlagsVersion = 3;
 /// The lowest bit a pipeline may use; the engine's flags are all below it.
 inline constexpr std::uint32_t kFirstPipelineFlag = 1u << 16;
 
@@ -88,6 +89,9 @@ inline constexpr FlagSpec kFlagTable[] = {
     {"PARTIAL_COVERAGE", kFlagPartialCoverage, FlagOwner::pipeline,
      "some exposures had no usable stamp"},
     {"NO_FLUX", kFlagNoFlux, FlagOwner::pipeline, "fitted flux <= 0: MAGNITUDE is NaN"},
+    {"PSF_INVALID", kFlagPSFInvalid, FlagOwner::pipeline,
+     "the PSF model is outside its valid region, non-finite or of non-positive sum at the "
+     "position: not measured"},
 };
 
 }  // namespace lensmc

@@ -1,6 +1,7 @@
 """Measuring catalogues on survey exposures (paper Sect. 2.4).
 
-Inputs (:mod:`.inputs`: exposures, PSFs, catalogues, WCS adapters), detection with SEP
+Inputs (:mod:`.inputs`: exposures, PSFs, catalogues, WCS adapters; :mod:`.psf_models`: PSF
+models that vary across the field), detection with SEP
 (:mod:`.detection`), local WCS (:mod:`.local_wcs`), stamp sizes (:mod:`.stamp_sizing`),
 stamps with masks, background and noise (:mod:`.stamps`), friend-of-friend groups
 (:mod:`.grouping`) and the tasks made of them (:mod:`.tasks`), the measurement of one group
@@ -34,11 +35,13 @@ from .grouping import friends_of_friends
 from .inputs import ExposureInput, GalSimWCS, PSFInput, galsim_wcs, load_exposure, load_psf, \
     read_catalogue
 from .local_wcs import local_jacobian, tangent_plane
+from .psf_models import GridPSFModel, PIFFModel, PSFExModel, PSFModel, load_psf_model
 from .run import PipelineConfig, measure_catalogue
 
 __all__ = [
     "ALL_FLAGS", "CHAIN_COLUMNS", "COLUMNS", "DetectionConfig", "DetectionResult",
-    "ExposureInput", "GalSimWCS", "PIPELINE_FLAGS", "PSFInput", "PipelineConfig",
+    "ExposureInput", "GalSimWCS", "GridPSFModel", "PIFFModel", "PSFExModel", "PSFModel",
+    "load_psf_model", "PIPELINE_FLAGS", "PSFInput", "PipelineConfig",
     "build_chain_table", "detect", "detect_and_segment", "friends_of_friends", "galsim_wcs",
     "load_exposure", "load_psf", "local_jacobian", "measure_catalogue", "read_catalogue",
     "read_catalogue_file", "remap_segmentation", "tangent_plane", "with_segmentation",

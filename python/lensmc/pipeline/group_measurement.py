@@ -29,6 +29,8 @@ from ..rendering import PSFConvolver, TemplateBank
 from .catalogue import PIPELINE_FLAGS, empty_row
 from .inputs import ExposureInput, PSFInput
 from .local_wcs import local_jacobian
+from .psf_cache import ConvolverCache
+from .psf_models import PSFInvalidError
 from .rows import flag_rows, measured_row
 from .stamp_sizing import choose_stamp, psf_radii
 from .stamps import cut_stamp
@@ -63,8 +65,9 @@ class WorkerContext:
 
     Notes
     -----
-    The PSF convolvers (one per exposure and stamp size for image PSFs) and the PSFs'
-    light radii are cached here as tasks need them. The caches are guarded by a lock, so
+    The PSF convolvers (one per exposure and stamp size for image PSFs, and per position
+    quantum for PSF models that vary, :mod:`.psf_cache`) and the PSFs' light radii are
+    cached here as tasks need them. The caches are guarded by a lock, so
     threads of one process may share a context; a cached value is the same whichever
     task built it, so caching never changes a result.
     """
@@ -77,24 +80,14 @@ class WorkerContext:
     bank: TemplateBank
     zero_point: float
     factors: List[float]
-    _convolvers: Dict[Tuple[int, int], PSFConvolver] = field(default_factory=dict, repr=False)
+    _convolvers: ConvolverCache = field(default_factory=ConvolverCache, repr=False)
     _psf_radii: Dict[int, np.ndarray] = field(default_factory=dict, repr=False)
     _lock: Any = field(default_factory=threading.Lock, repr=False)
 
     def convolver(self, e: int, n: int, x: float, y: float) -> PSFConvolver:
-        """The PSF convolver of exposure `e` for stamps of side `n` at pixel (x, y)."""
-        psf = self.psfs[e]
-        if psf.function is not None:  # varies with position: never cached
-            return PSFConvolver(psf.at(x, y), stamp_size=n, oversampling=psf.oversampling,
-                                centre=psf.centre)
-        with self._lock:
-            cached = self._convolvers.get((e, n))
-        if cached is None:
-            cached = PSFConvolver(psf.image, stamp_size=n, oversampling=psf.oversampling,
-                                  centre=psf.centre)
-            with self._lock:
-                cached = self._convolvers.setdefault((e, n), cached)
-        return cached
+        """The PSF convolver of exposure `e` for stamps of side `n` at pixel (x, y); raises
+        PSFInvalidError where the PSF model is not usable."""
+        return self._convolvers.get(e, self.psfs[e], n, x, y)
 
     def psf_radii(self, e: int) -> np.ndarray:
         """The 50% and 90% light radii of exposure `e`'s PSF, native pixels."""
@@ -141,10 +134,10 @@ def _group_segments(exposure, xs, ys):
 
 def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
     """Every exposure's stamp of the group: (engine exposures, unmasked fractions,
-    exposures covering the centre, stamp side or None)."""
+    exposures covering the centre, stamp side or None, PSF_INVALID or 0)."""
     cat, config = context.catalogue, context.config
     ra0, dec0 = _group_centre(ra, dec)
-    stamps, unmasked, covered, n = [], [], 0, None
+    stamps, unmasked, covered, n, psf_flag = [], [], 0, None, 0
     for e, exposure in enumerate(context.exposures):
         xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
                   for v in exposure.wcs.world_to_pixel_values(ra, dec))
@@ -169,10 +162,15 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
         # Member positions in the stamp from this exposure's own WCS: they carry the
         # astrometric offsets between (dithered) exposures.
         positions = np.column_stack([xs - stamp.origin[0], ys - stamp.origin[1]])
-        stamps.append(Exposure(stamp.data, stamp.weight, context.convolver(e, n, xc, yc),
-                               jacobian, positions))
+        try:  # the PSF at the group's own position on this exposure
+            convolver = context.convolver(e, n, xc, yc)
+        except PSFInvalidError as error:  # this exposure is not used; the rows say so
+            log.info("%s", error)
+            psf_flag = PIPELINE_FLAGS["PSF_INVALID"]
+            continue
+        stamps.append(Exposure(stamp.data, stamp.weight, convolver, jacobian, positions))
         unmasked.append(stamp.unmasked_fraction)
-    return stamps, unmasked, covered, n
+    return stamps, unmasked, covered, n, psf_flag
 
 
 def failed_result(catalogue: Mapping[str, np.ndarray], task: GroupTask) -> GroupResult:
@@ -206,16 +204,17 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
         if not (np.all(np.isfinite(ra)) and np.all(np.isfinite(dec))):
             flag_rows(rows, PIPELINE_FLAGS["OFF_IMAGE"] | task.flags)
             return GroupResult(task.task_id, rows, chains)
-        stamps, unmasked, covered, n = _stamps(context, members, ra, dec)
+        stamps, unmasked, covered, n, psf_flag = _stamps(context, members, ra, dec)
         if covered == 0 or not stamps:
-            flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else MEASUREMENT_FLAGS["NO_DATA"]
+            flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else \
+                psf_flag or MEASUREMENT_FLAGS["NO_DATA"]
             flag_rows(rows, flag | task.flags, n or 0)
             return GroupResult(task.task_id, rows, chains)
         results = measure_group(stamps, [engine_id(i) for i in ids], context.bank,
                                 context.measure_config)
         for k, (m, i) in enumerate(zip(results, members)):
             r = rows[k] = measured_row(m, cat, i, task.group_id, task.group_size,
-                                       context.zero_point, task.flags, len(stamps),
+                                       context.zero_point, task.flags | psf_flag, len(stamps),
                                        len(context.exposures), n, float(np.mean(unmasked)))
             if context.measure_config.keep_chain:
                 chain = np.asarray(m["chain"], dtype=np.float64)

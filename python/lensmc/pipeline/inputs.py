@@ -38,6 +38,7 @@ from astropy.wcs import WCS
 
 from .._arrays import as_image
 from ..errors import InvalidArgumentError, PSFNormalisationWarning
+from .psf_models import PSFModel
 from .local_wcs import tangent_plane
 
 __all__ = ["ExposureInput", "PSFInput", "GalSimWCS", "galsim_wcs", "as_wcs", "load_exposure",
@@ -270,8 +271,11 @@ class ExposureInput:
 
 
 @dataclass
-class PSFInput:
+class PSFInput(PSFModel):
     """A PSF: an oversampled image (no pixel response) or a callable of position.
+
+    The simplest :class:`~lensmc.pipeline.psf_models.PSFModel`: valid everywhere; a callable
+    is evaluated at each group's exact position (no position quantum).
 
     Attributes
     ----------
@@ -337,8 +341,17 @@ class PSFInput:
                           PSFNormalisationWarning, stacklevel=3)
         return image / total
 
-    def at(self, x, y):
-        """The PSF image to use at pixel (x, y)."""
+    @property
+    def varies(self) -> bool:
+        """True for a callable of position."""
+        return self.function is not None
+
+    def position_quantum(self, tolerance=None) -> float:
+        """0: a callable is evaluated at each exact position, never cached."""
+        return 0.0
+
+    def at(self, x, y, detector=None):
+        """The PSF image to use at pixel (x, y) (every detector alike)."""
         if self.function is None:
             return self.image
         image = as_image(self.function(x, y), f"{self.name} (from the callable at "

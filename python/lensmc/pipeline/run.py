@@ -32,6 +32,7 @@ from .checkpoint import Checkpoint, fingerprint
 from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
 from .inputs import ExposureInput, PSFInput, read_catalogue
+from .psf_models import PSFModel
 from .progress import Progress, summarise
 from .stamp_sizing import STAMP_SIZES
 from .tasks import build_tasks
@@ -117,8 +118,8 @@ def _check_inputs(exposures, psfs, workers, threads, client):
         raise InvalidArgumentError(f"psfs: need one PSF per exposure ({len(exposures)}), "
                                    f"got {len(psfs)}")
     for k, p in enumerate(psfs):
-        if not isinstance(p, PSFInput):
-            raise InvalidArgumentError(f"psfs[{k}]: expected a PSFInput")
+        if not isinstance(p, PSFModel):
+            raise InvalidArgumentError(f"psfs[{k}]: expected a PSFInput or a PSFModel")
     workers = _positive_integer(workers, "workers")
     threads = _positive_integer(threads, "threads")
     if client is not None and workers != 1:

@@ -37,15 +37,19 @@ _SIZE_FLAGS_REJECTED = int(sep.APER_ALLMASKED) | int(sep.APER_NONPOSITIVE)
 def psf_radii(psf: PSFInput) -> np.ndarray:
     """The PSF image's 50% and 90% light radii in native pixels.
 
-    A callable PSF, or an image SEP cannot measure, is taken as about a pixel: (1, 3).
-    Callers that size many stamps cache the result per PSF.
+    A PSF model that varies is measured at the centre of its valid region. A callable PSF,
+    or an image SEP cannot measure, is taken as about a pixel: (1, 3). Callers that size many
+    stamps cache the result per PSF.
     """
     radii = np.array([1.0, 3.0])
-    if psf.image is not None:
-        ny, nx = psf.image.shape
+    image = psf.image
+    if image is None and psf.function is None and hasattr(psf, "reference_image"):
+        image = psf.reference_image()
+    if image is not None:
+        ny, nx = image.shape
         cx, cy = psf.centre if psf.centre is not None else (0.5 * (nx - 1), 0.5 * (ny - 1))
         try:
-            value, _ = sep.flux_radius(np.ascontiguousarray(psf.image), np.array([cx]),
+            value, _ = sep.flux_radius(np.ascontiguousarray(image), np.array([cx]),
                                        np.array([cy]), np.array([0.5 * min(nx, ny) - 1]),
                                        np.array([0.5, 0.9]), subpix=5)
             if np.all(np.isfinite(value[0])) and np.all(value[0] > 0):
