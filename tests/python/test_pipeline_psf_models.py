@@ -249,7 +249,7 @@ def test_psfex_file_from_a_real_fit_matches_the_truth_where_no_star_was(psfex_fi
     image = model.at(300.0, 300.0)
     assert image.shape == (93, 93) and abs(image.sum() - 1) < 1e-12
     de, ds = worst_residuals(model, effective=True)
-    # Reached: |Δe| <= 1.1e-3, |Δσ/σ| <= 3e-3 at 25 held-out positions (degree-2 polynomial,
+    # Reached: |Δe| <= 1.1e-3, |Δσ/σ| <= 3.2e-3 at 25 held-out positions (degree-2 polynomial,
     # 359 stars of S/N ~ 1000); the tolerances leave a factor ~2.
     assert de < 2.5e-3, de
     assert ds < 6e-3, ds
@@ -282,7 +282,7 @@ def test_psfex_super_sampled_model_is_read_at_its_psf_samp(psfex_files):
 def test_piff_file_from_a_real_fit_matches_the_truth_where_no_star_was(star_field):
     piff = pytest.importorskip("piff")
     folder, image, xs, ys = star_field
-    keep = np.arange(len(xs)) % 2 == 0  # half the stars keep the fit short
+    keep = np.arange(len(xs)) % 3 == 0  # a third of the stars keeps the fit short
     catalogue = folder / "piff_stars.fits"
     fits.BinTableHDU.from_columns([fits.Column("x", "D", array=xs[keep] + 1.0),
                                    fits.Column("y", "D", array=ys[keep] + 1.0)]).writeto(
@@ -297,9 +297,9 @@ def test_piff_file_from_a_real_fit_matches_the_truth_where_no_star_was(star_fiel
     model = load_psf_model(output)
     assert isinstance(model, PIFFModel) and model.pixel_response is True
     de, ds = worst_residuals(model, effective=False)
-    # Reached: |Δe| ~ 1e-4 and |Δσ/σ| ~ 1e-4 (the model family contains the truth).
-    assert de < 1e-3, de
-    assert ds < 2e-3, ds
+    # Reached: |Δe| <= 1.3e-4 and |Δσ/σ| <= 4e-5 (the model family contains the truth).
+    assert de < 5e-4, de
+    assert ds < 5e-4, ds
 
 
 # ---------------------------------------------------------------- in the measurement
@@ -359,7 +359,7 @@ def test_measurement_uses_each_groups_own_psf_and_flags_invalid_positions(tmp_pa
     assert len(varying) == 6
     off = xs > 170
     assert np.all(varying["FIT_FLAGS"][off] & flag) and not np.any(varying["FIT_FLAGS"][~off] & flag)
-    assert np.all(np.isnan(varying["E1"][off]))
+    assert np.all(np.isnan(varying["G1"][off]))
     middle = xs == 120.0  # PSF e1 ~ 0.03 there: leaked by the fixed round PSF
-    assert np.all(np.abs(varying["E1"][middle]) < 0.015), varying["E1"][middle]
-    assert np.all(fixed["E1"][middle] > np.abs(varying["E1"][middle]) + 0.01)
+    assert np.all(np.abs(varying["G1"][middle]) < 0.015), varying["G1"][middle]
+    assert np.all(fixed["G1"][middle] > np.abs(varying["G1"][middle]) + 0.01)
