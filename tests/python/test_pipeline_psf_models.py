@@ -363,3 +363,43 @@ def test_measurement_uses_each_groups_own_psf_and_flags_invalid_positions(tmp_pa
     middle = xs == 120.0  # PSF e1 ~ 0.03 there: leaked by the fixed round PSF
     assert np.all(np.abs(varying["G1"][middle]) < 0.015), varying["G1"][middle]
     assert np.all(fixed["G1"][middle] > np.abs(varying["G1"][middle]) + 0.01)
+
+
+# ---------------------------------------------------------------- the command line
+
+
+def test_cli_takes_a_psf_model_file_and_rejects_an_unreadable_one(field, tmp_path, capsys):
+    """A grid of one PSF image at the corners beyond the field is that image everywhere: the
+    catalogue equals the one measured with the image. A damaged file: exit 2, named."""
+    from lensmc.cli import main
+    from lensmc.pipeline import read_catalogue_file
+
+    result, exposures, psfs, _ = field
+    ny, nx = exposures[0].image.shape
+    corners = [(-50.0, -50.0), (nx + 50.0, -50.0), (-50.0, ny + 50.0), (nx + 50.0, ny + 50.0)]
+    cube = fits.ImageHDU(np.array([psfs[0].image] * 4))
+    cube.header["OVERSAMP"] = psfs[0].oversampling
+    table = fits.BinTableHDU.from_columns(
+        [fits.Column("X", "D", array=[c[0] for c in corners]),
+         fits.Column("Y", "D", array=[c[1] for c in corners])])
+    grid = tmp_path / "grid.fits"
+    fits.HDUList([fits.PrimaryHDU(), cube, table]).writeto(grid)
+    images = [a for f in result.exposures for a in ("--image", str(f.image))]
+    common = ["--catalog", str(result.truth_path), "--fast", "--no-progress", "--seed", "4"]
+    tables = []
+    for k, psf in enumerate([str(result.psfs[0]), str(grid)]):
+        output = tmp_path / f"shear{k}.fits"
+        assert main(["measure", *images, "--psf", psf, "--output", str(output), *common]) == 0
+        tables.append(read_catalogue_file(output))
+    assert len(tables[1]) == len(tables[0]) == len(result.truth)
+    np.testing.assert_array_equal(tables[1]["FIT_FLAGS"], tables[0]["FIT_FLAGS"])
+    # The interpolated image differs from the image by rounding (7e-18), which moves one
+    # MAP estimate here by 2e-4; the others agree to 1e-6.
+    difference = np.abs(np.asarray(tables[1]["G1"]) - np.asarray(tables[0]["G1"]))
+    assert np.max(difference) < 1e-3 and np.sum(difference > 1e-6) <= 1
+    capsys.readouterr()
+    damaged = tmp_path / "damaged.psf"
+    damaged.write_bytes(grid.read_bytes()[:4000])
+    status = main(["measure", *images, "--psf", str(damaged), "--output",
+                   str(tmp_path / "x.fits"), *common])
+    assert status == 2 and "damaged.psf" in capsys.readouterr().err
