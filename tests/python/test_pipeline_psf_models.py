@@ -1,6 +1,7 @@
 """PSF models: resampling, the FITS grid, real PSFEx and PIFF files fitted on a simulated star
 field with a known varying PSF, per-position PSFs in the measurement, and bad input."""
 
+import pickle
 import shutil
 import subprocess
 
@@ -296,6 +297,7 @@ def test_piff_file_from_a_real_fit_matches_the_truth_where_no_star_was(star_fiel
                   "output": {"file_name": str(output)}, "verbose": 0})
     model = load_psf_model(output)
     assert isinstance(model, PIFFModel) and model.pixel_response is True
+    assert model.valid(300.0, 300.0) and not model.valid(300.0, -40.0)  # the stars' box
     de, ds = worst_residuals(model, effective=False)
     # Reached: |Δe| <= 1.3e-4 and |Δσ/σ| <= 4e-5 (the model family contains the truth).
     assert de < 5e-4, de
@@ -353,6 +355,13 @@ def test_measurement_uses_each_groups_own_psf_and_flags_invalid_positions(tmp_pa
     config.map_only = True
     varying = measure_catalogue([exposure], [model], catalogue, measure_config=config,
                                 progress=False)
+    # The model travels to worker processes pickled, without its loaded state (rebuilt
+    # there from the file's content): the same rows.
+    assert "_loaded" not in pickle.loads(pickle.dumps(model)).__dict__
+    parallel = measure_catalogue([exposure], [pickle.loads(pickle.dumps(model))], catalogue,
+                                 measure_config=config, progress=False)
+    for column in ("G1", "G2", "FIT_FLAGS", "FLUX"):
+        np.testing.assert_array_equal(parallel[column], varying[column])
     fixed = measure_catalogue([exposure], [PSFInput(image=pre[0], oversampling=3)],
                               catalogue, measure_config=config, progress=False)
     flag = PIPELINE_FLAGS["PSF_INVALID"]
