@@ -367,7 +367,8 @@ def test_measurement_uses_each_groups_own_psf_and_flags_invalid_positions(tmp_pa
     flag = PIPELINE_FLAGS["PSF_INVALID"]
     assert len(varying) == 6
     off = xs > 170
-    assert np.all(varying["FIT_FLAGS"][off] & flag) and not np.any(varying["FIT_FLAGS"][~off] & flag)
+    assert np.all(varying["FIT_FLAGS"][off] & flag)
+    assert not np.any(varying["FIT_FLAGS"][~off] & flag)
     assert np.all(np.isnan(varying["G1"][off]))
     middle = xs == 120.0  # PSF e1 ~ 0.03 there: leaked by the fixed round PSF
     assert np.all(np.abs(varying["G1"][middle]) < 0.015), varying["G1"][middle]

@@ -10,7 +10,9 @@ Per group and exposure (paper Sect. 2.4): the stamp side follows the object's si
 (:mod:`.stamp_sizing`); the mask combines the user's mask and the segments of other
 groups, dilated by one pixel, the local median background is subtracted and the noise
 estimated after masking (:mod:`.stamps`); the local WCS Jacobian comes from 9 points on a
-0.3" grid by least squares, in the tangent plane at the group centre; each exposure's own
+0.3" grid by least squares, in the tangent plane at the group centre; the PSF is the
+exposure's PSF model at the group centre (:mod:`.psf_cache`; where the model is not valid
+that exposure is left out and the rows are flagged PSF_INVALID); each exposure's own
 WCS places the objects in its pixels, which carries the astrometric offsets between
 dithered exposures; pixels are normalised to e-/s at the mean zero point.
 """
@@ -20,7 +22,7 @@ from __future__ import annotations
 import logging
 import threading
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Sequence, Tuple
+from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Sequence
 
 import numpy as np
 
@@ -51,7 +53,7 @@ class WorkerContext:
     Attributes
     ----------
     exposures : list of ExposureInput
-    psfs : list of PSFInput
+    psfs : list of PSFInput or PSFModel
         One per exposure.
     catalogue : dict of numpy.ndarray
         ``id``, ``ra``, ``dec``, ``size`` (:func:`~lensmc.pipeline.inputs.read_catalogue`).

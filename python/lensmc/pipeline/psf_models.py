@@ -584,8 +584,7 @@ def _kind(path) -> str:
         raise InvalidArgumentError(f"{path}: cannot be read as FITS ({error})") from None
     if len(headers) > 1 and "POLNAXIS" in headers[1]:
         return "psfex"
-    if any(str(h.get("EXTNAME", "")).lower().startswith("psf") and "PIFF_VERSION"
-           in h for h in headers) or any("PIFF_VERSION" in h for h in headers):
+    if any("PIFF_VERSION" in h for h in headers):  # PIFF stamps every HDU with it
         return "piff"
     if any(d == 3 for _, d in kinds):
         return "grid"
