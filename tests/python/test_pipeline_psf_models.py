@@ -103,6 +103,7 @@ def grid_file(tmp_path_factory):
 def test_grid_interpolates_between_its_nodes_and_is_valid_on_their_hull(grid_file):
     model = load_psf_model(grid_file)
     assert isinstance(model, GridPSFModel) and model.oversampling == 3 and model.varies
+    assert model.native_oversampling == 3.0
     x, y = 150.0, 420.0  # not a node
     image = model.at(x, y)
     assert abs(image.sum() - 1) < 1e-12
@@ -297,6 +298,7 @@ def test_piff_file_from_a_real_fit_matches_the_truth_where_no_star_was(star_fiel
                   "output": {"file_name": str(output)}, "verbose": 0})
     model = load_psf_model(output)
     assert isinstance(model, PIFFModel) and model.pixel_response is True
+    assert model.native_oversampling is None and model.oversampling == 3
     assert model.valid(300.0, 300.0) and not model.valid(300.0, -40.0)  # the stars' box
     de, ds = worst_residuals(model, effective=False)
     # Reached: |Δe| <= 1.3e-4 and |Δσ/σ| <= 4e-5 (the model family contains the truth).

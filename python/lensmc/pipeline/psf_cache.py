@@ -9,6 +9,15 @@ position (quantum 0) is evaluated at each exact position and never cached.
 
 The grid nodes depend only on the model and the position, so a cached convolver is the one
 any task would build: caching never changes a result.
+
+The trade-off, measured: a galaxy's ε moves with its PSF's ε about one for one at most (the
+leakage of a small galaxy), so the quantum bounds the PSF's ε change, and hence the error on
+ε, to 1e-4. On the tests' fields (PSF ε changing by 1.7e-4 per pixel) the quantum comes out
+at 1-2 pixels, i.e. one PSF per object; on a Euclid-like detector (|ε| from 0 to 0.05 over
+4000 pixels) at about 16 pixels. A varying PSF costs per object and exposure one model
+evaluation (0.05 ms for a grid, 0.2-0.5 ms PSFEx, 1 ms PIFF) and one convolver (0.5 ms for
+32-pixel stamps, 1.6-3 ms for 64), against about 18 ms (MAP) to 50 ms (MCMC) for the fit
+itself: 5-20 % more with MAP, 2-8 % with MCMC.
 """
 
 from __future__ import annotations
@@ -49,11 +58,12 @@ class ConvolverCache:
     Attributes
     ----------
     max_entries : int
-        Varying-PSF entries kept before the cache is cleared (bounds memory on big fields;
+        Entries kept before the cache is cleared (a convolver holds the PSF on the model's
+        Fourier grid, up to a few MB for large stamps: this bounds memory on big fields;
         a cleared entry is rebuilt identically).
     """
 
-    def __init__(self, max_entries: int = 4096):
+    def __init__(self, max_entries: int = 256):
         self.max_entries = int(max_entries)
         self._entries: Dict[Hashable, PSFConvolver] = {}
         self._lock = threading.Lock()

@@ -82,6 +82,12 @@ class PSFModel:
     oversampling = 3
     name = "psf"
 
+    @property
+    def native_oversampling(self) -> Optional[float]:
+        """Model pixels per native pixel as stored (None for a continuous profile); the
+        images from :meth:`at` are at ``oversampling``."""
+        return float(self.oversampling)
+
     def valid(self, x: float, y: float, detector: Optional[int] = None) -> bool:
         """Whether (x, y) (0-based pixels) is inside the region the model was fitted on."""
         return True
@@ -456,6 +462,11 @@ class PIFFModel(_BoxModel):
         x, y = self.reference_position()
         _, method = psf.get_profile(x + 1.0, y + 1.0, **self._chip(None, psf))
         self.pixel_response = method != "no_pixel"
+
+    @property
+    def native_oversampling(self) -> Optional[float]:
+        """None: PIFF gives a profile, drawn at ``oversampling`` directly."""
+        return None
 
     def _piff(self):
         if self.__dict__.get("_loaded") is None:
