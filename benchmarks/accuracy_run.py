@@ -35,6 +35,10 @@ Simulation (matched model: the galaxies are drawn with the model the fit uses)
   galaxy and set from the nominal SNR, drawn log-uniform in [50, 500]:
   SNR = flux sqrt(sum p^2) / sigma with p the unit-flux noiseless image of the first clone.
   ``--noiseless`` leaves the noise out (a diagnostic of the optimiser and sampler alone).
+  ``--shared-noise`` gives the 8 objects of a galaxy one noise field (seeded by (seed,
+  galaxy)): the clones then cross a selection cut together, which cancels most of the
+  selection term's shape noise (the cut's bias is unaffected: the noise does not depend on g).
+  ``--snr-range LO HI`` changes the nominal SNR range (e.g. 3 30 to see an SNR cut).
 
 Measurement: ``Exposure`` + ``measure_group`` per object, default ``MeasureConfig`` (MCMC
 500 burn-in + 200 kept), and again with ``map_only=True`` (MAP-only) on the same stamp;
@@ -135,7 +139,8 @@ def make_psf():
     return diffraction_psf(config, PSF_E[0], PSF_E[1], PIXEL_SCALE)
 
 
-def init_worker(psf_image, seed, gmag, modes, noiseless):
+def init_worker(psf_image, seed, gmag, modes, noiseless, shared_noise=False,
+                snr_range=SNR_RANGE):
     import lensmc
 
     bank = lensmc.TemplateBank()
@@ -147,16 +152,17 @@ def init_worker(psf_image, seed, gmag, modes, noiseless):
         config.map_only = mode == "map"
         configs[mode] = config
     _WORKER.update(lensmc=lensmc, bank=bank, convolver=convolver, configs=configs, seed=seed,
-                   gmag=gmag, noiseless=noiseless,
+                   gmag=gmag, noiseless=noiseless, shared_noise=shared_noise,
+                   snr_range=tuple(snr_range),
                    renderer=lensmc.GalaxyRenderer(bank, convolver, jacobian=JACOBIAN))
 
 
-def draw_galaxy(seed, k, gmag):
+def draw_galaxy(seed, k, gmag, snr_range=SNR_RANGE):
     """The parameters shared by the 8 objects of galaxy k (a pure function of seed, k)."""
     rng = np.random.default_rng([seed, 0, k])
     re = math.exp(rng.uniform(math.log(RE_RANGE[0]), math.log(RE_RANGE[1])))
     bt = rng.uniform(*BT_RANGE)
-    snr = math.exp(rng.uniform(math.log(SNR_RANGE[0]), math.log(SNR_RANGE[1])))
+    snr = math.exp(rng.uniform(math.log(snr_range[0]), math.log(snr_range[1])))
     while True:
         e_int = complex(*rng.normal(0.0, E_SIGMA, 2))
         if abs(e_int) < E_LIMIT:
@@ -172,8 +178,9 @@ def measure_galaxy(k):
     w = _WORKER
     lensmc, renderer, bank = w["lensmc"], w["renderer"], w["bank"]
     seed = w["seed"]
-    re, bt, snr, e_int, g0 = draw_galaxy(seed, k, w["gmag"])
+    re, bt, snr, e_int, g0 = draw_galaxy(seed, k, w["gmag"], w["snr_range"])
     rows, flux = [], None
+    shared = np.random.default_rng([seed, 2, k]).normal(0.0, SIGMA, (STAMP, STAMP))
     for s, sign in enumerate(SIGNS):
         g = sign * g0
         for c in range(N_CLONES):
@@ -192,7 +199,8 @@ def measure_galaxy(k):
                 flux = snr * SIGMA / norm
             data = flux * unit
             if not w["noiseless"]:
-                data = data + rng.normal(0.0, SIGMA, data.shape)
+                data = data + (shared if w["shared_noise"] else
+                               rng.normal(0.0, SIGMA, data.shape))
             weight = np.full_like(data, 1.0 / SIGMA ** 2)
             position = (STAMP // 2 + dx, STAMP // 2 + dy)
             row = {"galaxy": k, "clone_set": 2 * k + s, "clone": c, "sign": sign, "id": oid,
@@ -225,8 +233,9 @@ def measure_galaxy(k):
 # Running
 # --------------------------------------------------------------------------------------------
 
-def run(n_galaxies, psf_image, seed, gmag, modes, noiseless, workers):
-    args = (psf_image, seed, gmag, modes, noiseless)
+def run(n_galaxies, psf_image, seed, gmag, modes, noiseless, workers, shared_noise=False,
+        snr_range=SNR_RANGE):
+    args = (psf_image, seed, gmag, modes, noiseless, shared_noise, snr_range)
     rows = []
     t0 = time.perf_counter()
     every = max(1, n_galaxies // 40)
@@ -621,6 +630,7 @@ def load_tables(paths):
 
 
 def main():
+    global SNR_BINS
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--n", type=int, default=DEFAULT_N,
                         help=f"objects (rounded up to a multiple of {PER_GALAXY}; "
@@ -631,6 +641,10 @@ def main():
     parser.add_argument("--seed", type=int, default=1, help="simulation and measurement seed")
     parser.add_argument("--workers", type=int, default=2, help="processes (default 2)")
     parser.add_argument("--gmag", type=float, default=0.1, help="|g| of every shear (0.1)")
+    parser.add_argument("--shared-noise", action="store_true",
+                        help="one noise field for the 8 objects of a galaxy")
+    parser.add_argument("--snr-range", type=float, nargs=2, default=SNR_RANGE,
+                        metavar=("LO", "HI"), help="nominal SNR range (default 50 500)")
     parser.add_argument("--noiseless", action="store_true",
                         help="diagnostic: no pixel noise (the weights still assume sigma = 1)")
     parser.add_argument("--analyse", type=Path, nargs="+", metavar="NPZ",
@@ -638,6 +652,8 @@ def main():
                              "of earlier runs, e.g. two seeds")
     parser.add_argument("--json", type=Path, default=None, help="output JSON file")
     args = parser.parse_args()
+    if tuple(args.snr_range) != SNR_RANGE:
+        SNR_BINS = tuple(float(x) for x in np.round(np.geomspace(*args.snr_range, 6), 1))
     env = environment()
     t0 = time.perf_counter()
     psf = make_psf()
@@ -667,7 +683,8 @@ def main():
         gmag, noiseless, workers, seeds = args.gmag, args.noiseless, args.workers, args.seed
         log(f"accuracy run: {n} objects ({n_galaxies} galaxies x {PER_GALAXY}), modes {modes}, "
             f"{workers} workers, seed {args.seed}, |g| {gmag}; load {env['load_average_start']}")
-        rows, wall = run(n_galaxies, psf.image, args.seed, gmag, modes, noiseless, workers)
+        rows, wall = run(n_galaxies, psf.image, args.seed, gmag, modes, noiseless, workers,
+                         args.shared_noise, args.snr_range)
         t = columns(rows)
         suffix = ("_map" if args.map_only else "") + ("_noiseless" if noiseless else "")
         default_out = BUILD / f"accuracy_n{n}_seed{args.seed}{suffix}.json"

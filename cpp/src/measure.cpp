@@ -24,6 +24,12 @@ void MeasureConfig::validate() const {
           "must be in (0, 1)");
   require(finite(min_acceptance) && min_acceptance >= 0 && min_acceptance < 1, "min_acceptance",
           "must be in [0, 1)");
+  require(finite(min_coverage) && min_coverage >= 0 && min_coverage <= 1, "min_coverage",
+          "must be in [0, 1]");
+  require(finite(max_flux_extrapolation) && max_flux_extrapolation >= 1,
+          "max_flux_extrapolation", "must be >= 1");
+  require(finite(max_noise_ratio) && max_noise_ratio > 1, "max_noise_ratio", "must be > 1");
+  require(finite(min_snr) && min_snr >= 0, "min_snr", "must be >= 0");
 }
 
 std::vector<ObjectMeasurement> measure_group(const Likelihood& likelihood,

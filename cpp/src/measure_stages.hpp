@@ -128,12 +128,27 @@ struct GoodnessOfFit {
 GoodnessOfFit goodness_of_fit(const Likelihood& likelihood, const std::vector<ObjectFit>& fits,
                               LikelihoodWorkspace& ws);
 
+/// Coverage of one object's fitted model by the usable pixels (weight > 0).
+struct Coverage {
+  double flux = NAN;   ///< fraction of the model flux on usable pixels, all exposures
+  double shape = NAN;  ///< fraction of the e1/e2 Fisher information (trace) they carry
+  Eigen::VectorXd per_exposure;  ///< `flux` per exposure (NaN where the model is empty)
+};
+
+/// Coverage of object k of `fits` (at its estimate parameters and bulge fraction): the model
+/// of k alone, its flux on usable pixels over its flux on the whole stamps, and the trace of
+/// its e1/e2 Fisher information from usable pixels over that with every pixel usable, a
+/// masked pixel at its exposure's mean positive weight.
+Coverage coverage(const Likelihood& likelihood, const std::vector<ObjectFit>& fits, int k,
+                  LikelihoodWorkspace& ws);
+
 /// Everything summarise_object needs, gathered by summarise.
 struct SummaryInputs {
   int stride = param::marginal_stride;
   Sampling sampling;
   std::vector<ObjectFit> fits;  ///< one per object
   GoodnessOfFit fit;
+  std::vector<Coverage> coverage;  ///< one per object (empty: not computed)
   bool swapped = false;
   bool map_only = false;
   long optimiser_calls = 0, likelihood_calls = 0;
@@ -150,7 +165,20 @@ void summarise(FitLayout& layout, Sampling sampling, const PreOptimum& pre,
                long optimiser_calls, const MeasureConfig& config,
                std::vector<ObjectMeasurement>& results);
 
-/// The shear weight and its KiDS (lensfit) variant from the ellipticity variance r.e_var.
+/// The circularised size sqrt(a b) = re sqrt((1 - |e|)/(1 + |e|)) of a model with semi-major
+/// scale `re` and ellipticity (e1, e2); NaN for |e| ≥ 1.
+double circularised_size(double re, double e1, double e2);
+
+/// Flags from the data's support of object `r` (filled: snr, coverage, goodness of fit):
+/// kFlagMaskedCore, kFlagFluxExtrapolated, kFlagNoiseMismatch, kFlagLowSnr.
+void support_flags(ObjectMeasurement& r, const MeasureConfig& config);
+
+/// The flags that leave an object without shear weight (its estimates are kept).
+inline constexpr std::uint32_t kWeightlessFlags =
+    kFlagMaskedCore | kFlagFluxExtrapolated | kFlagNoiseMismatch | kFlagLowSnr;
+
+/// The shear weight and its KiDS (lensfit) variant from the ellipticity variance r.e_var:
+/// 0 for stars (r.re_circular ≤ config.star_size_cut) and for kWeightlessFlags.
 void shear_weights(ObjectMeasurement& r, const MeasureConfig& config);
 
 }  // namespace lensmc::detail

@@ -42,7 +42,8 @@ void set_map(ObjectMeasurement& r, const double* shape, const ObjectFit& f) {
 }
 
 void sanitise(ObjectMeasurement& r) {
-  double* values[] = {&r.e1, &r.e2, &r.re, &r.du, &r.dv, &r.flux, &r.e_var, &r.weight};
+  double* values[] = {&r.e1, &r.e2, &r.re, &r.du, &r.dv, &r.flux, &r.e_var, &r.weight,
+                      &r.re_circular};
   for (double* v : values) {
     if (!finite(*v) && !std::isnan(*v)) {  // ±inf is never a valid estimate
       *v = NAN;
@@ -65,6 +66,18 @@ void set_goodness_of_fit(ObjectMeasurement& r, const GoodnessOfFit& fit, double 
   if (finite(fit.pvalue) && fit.pvalue < alpha) r.flags |= kFlagBadFit;
 }
 
+/// Add the Monte Carlo covariance of the chain mean, C_ij / sqrt(ESS_i ESS_j), to the
+/// posterior covariance of (e1, e2): the estimate is the mean of a finite chain.
+void add_monte_carlo_error(ObjectMeasurement& r, const ChainResult& chain, int o,
+                           Eigen::Index n) {
+  if (!chain.ok() || chain.effective_sample_size.size() != n) return;
+  const double ess[2] = {chain.effective_sample_size[o + param::e1],
+                         chain.effective_sample_size[o + param::e2]};
+  if (!(ess[0] > 0 && ess[1] > 0 && finite(ess[0]) && finite(ess[1]))) return;
+  for (int i = 0; i < 2; ++i)
+    for (int j = 0; j < 2; ++j) r.e_covariance(i, j) *= 1.0 + 1.0 / std::sqrt(ess[i] * ess[j]);
+}
+
 /// Sampler diagnostics of the object whose parameters are [o, o + stride) of the n-parameter
 /// chain.
 void set_chain_diagnostics(ObjectMeasurement& r, const ChainResult& chain, int o, int stride,
@@ -81,10 +94,30 @@ void set_chain_diagnostics(ObjectMeasurement& r, const ChainResult& chain, int o
 
 }  // namespace
 
+double circularised_size(double re, double e1, double e2) {
+  const double e = std::hypot(e1, e2);
+  return e < 1 ? re * std::sqrt((1 - e) / (1 + e)) : NAN;
+}
+
+void support_flags(ObjectMeasurement& r, const MeasureConfig& c) {
+  if (finite(r.coverage_flux) && finite(r.coverage_shape) &&
+      std::min(r.coverage_flux, r.coverage_shape) < c.min_coverage)
+    r.flags |= kFlagMaskedCore;
+  if (finite(r.coverage_flux) && r.coverage_flux * c.max_flux_extrapolation < 1.0)
+    r.flags |= kFlagFluxExtrapolated;
+  if (r.dof > 0 && r.dof_background > 0) {
+    const double object = r.chi2 / r.dof, background = r.chi2_background / r.dof_background;
+    const double hi = c.max_noise_ratio, lo = 1.0 / c.max_noise_ratio;
+    if ((object > hi && background > hi) || (object < lo && background < lo))
+      r.flags |= kFlagNoiseMismatch;
+  }
+  if (finite(r.snr) && r.snr < c.min_snr) r.flags |= kFlagLowSnr;
+}
+
 void shear_weights(ObjectMeasurement& r, const MeasureConfig& c) {
   const double v = r.e_var;
-  const bool galaxy = finite(r.re) && r.re > c.star_size_cut;
-  if (!finite(v) || v < 0 || !galaxy) {
+  const bool galaxy = finite(r.re_circular) && r.re_circular > c.star_size_cut;
+  if (!finite(v) || v < 0 || !galaxy || (r.flags & kWeightlessFlags)) {
     r.weight = r.weight_kids = 0.0;
     return;
   }
@@ -143,13 +176,21 @@ void summarise_object(const SummaryInputs& in, int k, const Prior& prior,
   set_map(r, s.map_point.data() + o, f);
   if (s.covariance.rows() == n) {
     r.e_covariance = s.covariance.block(o + param::e1, o + param::e1, 2, 2);
+    if (!in.map_only) add_monte_carlo_error(r, s.chain, o, n);
     r.e_var = 0.5 * (r.e_covariance(0, 0) + r.e_covariance(1, 1));
   } else {
     r.flags |= in.map_only ? kFlagNoCovariance : kFlagSamplerFailed;
   }
-  shear_weights(r, config);
   r.snr = f.snr;
+  r.re_circular = circularised_size(r.re, r.e1, r.e2);
   set_goodness_of_fit(r, in.fit, config.ftest_alpha);
+  if (static_cast<int>(in.coverage.size()) > k) {
+    r.coverage_flux = in.coverage[k].flux;
+    r.coverage_shape = in.coverage[k].shape;
+    r.coverage_exposures = in.coverage[k].per_exposure;
+  }
+  support_flags(r, config);
+  shear_weights(r, config);
   if (at_prior_bound(prior, s.estimate.data() + o)) r.flags |= kFlagAtPriorBound;
   if (in.swapped) r.flags |= kFlagBulgeModeSwapped;
   if (!in.map_only) set_chain_diagnostics(r, s.chain, o, in.stride, n, config);
@@ -169,6 +210,8 @@ void summarise(FitLayout& layout, Sampling sampling, const PreOptimum& pre,
   for (int k = 0; k < layout.objects(); ++k)
     in.fits.push_back(layout.object_fit(sampling.estimate, sampling.map_point, k));
   in.fit = goodness_of_fit(layout.likelihood(), in.fits, layout.workspace());
+  for (int k = 0; k < layout.objects(); ++k)
+    in.coverage.push_back(coverage(layout.likelihood(), in.fits, k, layout.workspace()));
   in.likelihood_calls = layout.calls();
   in.sampling = std::move(sampling);
   for (int k = 0; k < layout.objects(); ++k)

@@ -82,6 +82,7 @@ py::dict measurement_to_dict(const ObjectMeasurement& r) {
   d["e_covariance"] = Eigen::Matrix2d(r.e_covariance);
   d["autocorrelation_time"] = Eigen::VectorXd(r.autocorrelation_time);
   d["effective_samples"] = Eigen::VectorXd(r.effective_samples);
+  d["coverage_exposures"] = Eigen::VectorXd(r.coverage_exposures);
   // In ObjectMeasurement::MapEntry order: e1, e2, re, du, dv, flux_disc, flux_bulge.
   d["map"] = std::vector<double>(r.map, r.map + ObjectMeasurement::kMapSize);
   d["chain"] = Eigen::MatrixXd(r.chain);

@@ -357,8 +357,10 @@ TEST(MeasureStages, SummarySetsEstimatesWeightsAndFlagsFromItsInputs) {
   EXPECT_DOUBLE_EQ(r.bulge_fraction, 25.0 / 126.0);
   EXPECT_EQ(r.map[param::e2], in.sampling.map_point[7 + param::e2]);
   EXPECT_EQ(r.map[param::flux_bulge], 21.0);
-  EXPECT_DOUBLE_EQ(r.e_var, 0.03);
-  EXPECT_DOUBLE_EQ(r.weight, 1.0 / (0.03 + config.shape_noise * config.shape_noise));
+  // Posterior variances 0.02 and 0.04 plus the chain mean's Monte Carlo variance (ESS 8, 9).
+  const double e_var = 0.5 * (0.02 * (1 + 1.0 / 8) + 0.04 * (1 + 1.0 / 9));
+  EXPECT_DOUBLE_EQ(r.e_var, e_var);
+  EXPECT_DOUBLE_EQ(r.weight, 1.0 / (e_var + config.shape_noise * config.shape_noise));
   EXPECT_GT(r.weight_kids, 0.0);
   EXPECT_EQ(r.snr, 31.0);
   EXPECT_EQ(r.chi2, 1000.0);

@@ -25,22 +25,28 @@ enum MeasurementFlag : std::uint32_t {
   kFlagBulgeModeSwapped = 1u << 7, ///< information: the degenerate bulge-only fit was replaced
   kFlagNonFinite = 1u << 8,        ///< a non-finite estimate was replaced by NaN
   kFlagNoCovariance = 1u << 9,     ///< no ellipticity covariance (MAP mode: Laplace failed)
+  kFlagMaskedCore = 1u << 10,      ///< coverage below MeasureConfig::min_coverage: weight 0
+  kFlagFluxExtrapolated = 1u << 11,  ///< model flux > max_flux_extrapolation × its usable part
+  kFlagNoiseMismatch = 1u << 12,   ///< χ²/dof of object and background both off by noise_ratio
+  kFlagLowSnr = 1u << 13,          ///< SNR below MeasureConfig::min_snr: no significant source
 };
 
 /// Flags set by the catalogue pipeline around the engine (bits 16 and up). Meanings
 /// versioned by kPipelineFlagsVersion.
 enum PipelineFlag : std::uint32_t {
-  kFlagOffImage = 1u << 16,           ///< no exposure covers the position (or it is not finite)
+  kFlagOffImage = 1u << 16,  ///< no exposure covers the object's own position (or not finite)
   kFlagGroupTooLarge = 1u << 17,      ///< group above max_group_size: measured alone, masked
   kFlagMeasurementError = 1u << 18,   ///< the engine raised an error; see the log
   kFlagPartialCoverage = 1u << 19,    ///< some exposures had no usable stamp
   kFlagNoFlux = 1u << 20,             ///< fitted flux <= 0: MAGNITUDE is NaN
 };
 
-/// Version of the engine's flag definitions (MeasurementFlag).
-inline constexpr int kFlagsVersion = 1;
+/// Version of the engine's flag definitions (MeasurementFlag). 2: MASKED_CORE,
+/// FLUX_EXTRAPOLATED, NOISE_MISMATCH, LOW_SNR.
+inline constexpr int kFlagsVersion = 2;
 /// Version of the pipeline's flag definitions (PipelineFlag).
-inline constexpr int kPipelineFlagsVersion = 2;
+/// 3: OFF_IMAGE is decided per object, not by its group's centre.
+inline constexpr int kPipelineFlagsVersion = 3;
 /// The lowest bit a pipeline may use; the engine's flags are all below it.
 inline constexpr std::uint32_t kFirstPipelineFlag = 1u << 16;
 
@@ -79,8 +85,16 @@ inline constexpr FlagSpec kFlagTable[] = {
      "a non-finite estimate was replaced by NaN"},
     {"NO_COVARIANCE", kFlagNoCovariance, FlagOwner::engine,
      "no ellipticity covariance (MAP mode: the Laplace approximation failed)"},
+    {"MASKED_CORE", kFlagMaskedCore, FlagOwner::engine,
+     "COVERAGE_FLUX or COVERAGE_SHAPE below min_coverage: estimates kept, SHEAR_WEIGHT 0"},
+    {"FLUX_EXTRAPOLATED", kFlagFluxExtrapolated, FlagOwner::engine,
+     "model flux above max_flux_extrapolation x its part on usable pixels: SHEAR_WEIGHT 0"},
+    {"NOISE_MISMATCH", kFlagNoiseMismatch, FlagOwner::engine,
+     "chi^2/dof of object and background both beyond max_noise_ratio (or 1/it): weight 0"},
+    {"LOW_SNR", kFlagLowSnr, FlagOwner::engine,
+     "SNR below min_snr: no significant source, SHEAR_WEIGHT 0"},
     {"OFF_IMAGE", kFlagOffImage, FlagOwner::pipeline,
-     "no exposure covers the position (or it is not finite)"},
+     "no exposure covers the object's own position (or it is not finite)"},
     {"GROUP_TOO_LARGE", kFlagGroupTooLarge, FlagOwner::pipeline,
      "the group exceeded max_group_size: measured alone, neighbours masked"},
     {"MEASUREMENT_ERROR", kFlagMeasurementError, FlagOwner::pipeline,

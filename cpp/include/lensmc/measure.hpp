@@ -30,7 +30,10 @@ struct MeasureConfig {
   double initial_re = 0.3;
   /// σ_ε of the shear weight w = 1 / (C_ε + σ_ε²).
   double shape_noise = 0.3;
-  /// Star/galaxy separation: the weight is 0 unless r_e exceeds this (arcsec).
+  /// Star/galaxy separation: the weight is 0 unless the circularised size
+  /// r_circ = r_e sqrt((1 - |e|) / (1 + |e|)) = sqrt(a b) exceeds this (arcsec). Unlike the
+  /// semi-major r_e, sqrt(a b) is unchanged by a shear to first order in g (a shear keeps
+  /// the area π a b up to O(g²)), so the cut does not select by shear.
   double star_size_cut = 0.15;
   /// e_max of the KiDS (lensfit) weight variant.
   double kids_e_max = 0.804;
@@ -38,6 +41,19 @@ struct MeasureConfig {
   double ftest_alpha = 0.01;
   /// kFlagLowAcceptance below this kept-phase acceptance rate.
   double min_acceptance = 0.05;
+  /// kFlagMaskedCore (weight 0) when the fraction of the fitted model's flux, or of its
+  /// e1/e2 Fisher information, on usable pixels is below this (COVERAGE_FLUX, COVERAGE_SHAPE).
+  double min_coverage = 0.8;
+  /// kFlagFluxExtrapolated (weight 0) when the model flux exceeds this multiple of its part on
+  /// usable pixels: most of the flux is inferred where there are no data.
+  double max_flux_extrapolation = 2.0;
+  /// kFlagNoiseMismatch (weight 0) when χ²/dof of the group model and of the background are
+  /// both above this, or both below its inverse: the weights do not describe the noise (e.g.
+  /// an rms map given as a weight map). Correct noise gives both ≈ 1.
+  double max_noise_ratio = 2.0;
+  /// kFlagLowSnr (weight 0) below this model SNR. Fitting pure noise gives 2 ln L gains of a
+  /// χ² with about as many degrees of freedom as parameters (SNR ≲ 4); 5 keeps them out.
+  double min_snr = 5.0;
   /// Look for the bulge-only mode that mimics a disc 11x smaller and prefer the disc (single
   /// objects with the default n_b = 1 bulge).
   bool resolve_bulge_mode = true;

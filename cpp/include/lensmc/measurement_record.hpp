@@ -34,11 +34,25 @@ struct ObjectMeasurement {
   double e1 = NAN, e2 = NAN;            ///< posterior mean (MAP in map_only mode)
   double re = NAN, du = NAN, dv = NAN;  ///< posterior means
   double flux_disc = NAN, flux_bulge = NAN, flux = NAN, bulge_fraction = NAN;
-  Eigen::Matrix2d e_covariance = Eigen::Matrix2d::Constant(NAN);  ///< of (e1, e2)
+  /// Error covariance of (e1, e2): with MCMC the posterior covariance C plus the Monte Carlo
+  /// covariance of the chain mean, C_ij / sqrt(ESS_i ESS_j); in MAP mode the Laplace one.
+  Eigen::Matrix2d e_covariance = Eigen::Matrix2d::Constant(NAN);
   double e_var = NAN;                   ///< C_ε = (C11 + C22) / 2
-  double weight = 0.0;                  ///< 1/(C_ε + σ_ε²) × H(r_e - star_size_cut)
+  double weight = 0.0;                  ///< 1/(C_ε + σ_ε²) × H(re_circular - star_size_cut)
   double weight_kids = 0.0;             ///< lensfit-style weight variant
   double snr = NAN;                     ///< sqrt(φᵀ F φ) of the fitted model
+  /// Circularised size sqrt(a b) = r_e sqrt((1 - |e|)/(1 + |e|)), arcsec: shear-invariant to
+  /// first order, the size the star/galaxy cut uses.
+  double re_circular = NAN;
+  /// Fraction of the fitted model's flux (this object alone, all exposures) on usable pixels
+  /// (weight > 0).
+  double coverage_flux = NAN;
+  /// Fraction of the e1/e2 Fisher information (trace) of the fitted model that the usable
+  /// pixels carry, relative to the same stamps with every pixel usable (masked pixels at
+  /// their exposure's mean positive weight).
+  double coverage_shape = NAN;
+  /// coverage_flux per exposure, in exposure order.
+  Eigen::VectorXd coverage_exposures;
   double chi2 = NAN;                    ///< χ² of the group model at the estimate
   long dof = 0;                         ///< unmasked pixels - free parameters
   double chi2_background = NAN;         ///< Σ w d² on background pixels
@@ -130,8 +144,11 @@ inline constexpr RecordField kMeasurementRecord[] = {
     record_detail::real("e2", "G2", "", "posterior-mean ellipticity e2",
                         [](const ObjectMeasurement& m) { return m.e2; }),
     record_detail::structured("e_covariance", "f8",
-                              "2x2 covariance of (e1, e2) (posterior, or Laplace at the MAP)"),
-    record_detail::real("e1_var", "E1_VAR", "", "variance of e1",
+                              "2x2 covariance of (e1, e2): the posterior's plus the Monte Carlo "
+                              "covariance of the chain mean, or Laplace at the MAP"),
+    record_detail::real("e1_var", "E1_VAR", "",
+                        "variance of e1 (MCMC: posterior plus the chain mean's Monte Carlo "
+                        "variance)",
                         [](const ObjectMeasurement& m) { return m.e_covariance(0, 0); }),
     record_detail::real("e2_var", "E2_VAR", "", "variance of e2",
                         [](const ObjectMeasurement& m) { return m.e_covariance(1, 1); }),
@@ -140,12 +157,17 @@ inline constexpr RecordField kMeasurementRecord[] = {
     record_detail::real("e_var", "E_VAR", "", "C_e = (C11 + C22) / 2",
                         [](const ObjectMeasurement& m) { return m.e_var; }),
     record_detail::real("weight", "SHEAR_WEIGHT", "",
-                        "1 / (C_e + sigma_e^2), 0 for stars (RE <= cut)",
+                        "1 / (C_e + sigma_e^2); 0 for stars (RE_CIRC <= cut) and for "
+                        "MASKED_CORE, FLUX_EXTRAPOLATED, NOISE_MISMATCH, LOW_SNR",
                         [](const ObjectMeasurement& m) { return m.weight; }),
     record_detail::real("weight_kids", "SHEAR_WEIGHT_KIDS", "", "lensfit-style weight variant",
                         [](const ObjectMeasurement& m) { return m.weight_kids; }),
     record_detail::real("re", "RE", "arcsec", "disc scale length (semi-major)",
                         [](const ObjectMeasurement& m) { return m.re; }),
+    record_detail::real("re_circular", "RE_CIRC", "arcsec",
+                        "circularised size RE sqrt((1-|e|)/(1+|e|)), shear-invariant; the "
+                        "star/galaxy cut's size",
+                        [](const ObjectMeasurement& m) { return m.re_circular; }),
     record_detail::real("du", "DELTA_RA", "arcsec", "fitted offset along -RA (u)",
                         [](const ObjectMeasurement& m) { return m.du; }),
     record_detail::real("dv", "DELTA_DEC", "arcsec", "fitted offset along Dec (v)",
@@ -161,6 +183,16 @@ inline constexpr RecordField kMeasurementRecord[] = {
                         [](const ObjectMeasurement& m) { return m.bulge_fraction; }),
     record_detail::real("snr", "SNR", "", "signal-to-noise ratio of the fitted model",
                         [](const ObjectMeasurement& m) { return m.snr; }),
+    record_detail::real("coverage_flux", "COVERAGE_FLUX", "",
+                        "fraction of the fitted model's flux on usable pixels",
+                        [](const ObjectMeasurement& m) { return m.coverage_flux; }),
+    record_detail::real("coverage_shape", "COVERAGE_SHAPE", "",
+                        "fraction of the e1/e2 Fisher information on usable pixels (vs all "
+                        "pixels usable)",
+                        [](const ObjectMeasurement& m) { return m.coverage_shape; }),
+    record_detail::structured("coverage_exposures", "f8",
+                              "fraction of the fitted model's flux on usable pixels, per "
+                              "exposure"),
     record_detail::real("chi2", "", "", "chi^2 of the group model at the estimate",
                         [](const ObjectMeasurement& m) { return m.chi2; }),
     record_detail::real("chi2_reduced", "CHI2", "", "chi^2 / dof of the group model",

@@ -124,6 +124,23 @@ def _group_centre(ra, dec):
     return ra0, float(np.mean(dec))
 
 
+def _on_image(context: WorkerContext, ra, dec) -> np.ndarray:
+    """Per member: is its own position finite and inside some exposure? A member off every
+    exposure is flagged OFF_IMAGE on its own; the others are measured without it."""
+    on = np.zeros(len(ra), dtype=bool)
+    finite = np.isfinite(ra) & np.isfinite(dec)
+    if not np.any(finite):
+        return on
+    for exposure in context.exposures:
+        xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
+                  for v in exposure.wcs.world_to_pixel_values(ra[finite], dec[finite]))
+        ny, nx = exposure.image.shape
+        with np.errstate(invalid="ignore"):
+            inside = ((-0.5 <= xs) & (xs < nx - 0.5) & (-0.5 <= ys) & (ys < ny - 0.5))
+        on[np.flatnonzero(finite)[inside]] = True
+    return on
+
+
 def _group_segments(exposure, xs, ys):
     """The segment ids under the members' positions (the group's own, never masked)."""
     segments = set()
@@ -192,17 +209,23 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
     chains: Dict[int, np.ndarray] = {}
     try:
         ra, dec = cat["ra"][members], cat["dec"][members]
-        if not (np.all(np.isfinite(ra)) and np.all(np.isfinite(dec))):
-            flag_rows(rows, PIPELINE_FLAGS["OFF_IMAGE"] | task.flags)
+        on = _on_image(context, ra, dec)
+        off_image = PIPELINE_FLAGS["OFF_IMAGE"] | task.flags
+        if not np.any(on):
+            flag_rows(rows, off_image)
             return GroupResult(task.task_id, rows, chains)
-        stamps, unmasked, covered, n = _stamps(context, members, ra, dec)
+        # Members off every exposure are flagged alone; the rest are measured together.
+        flag_rows([rows[k] for k in np.flatnonzero(~on)], off_image)
+        kept = [int(k) for k in np.flatnonzero(on)]
+        measured = [members[k] for k in kept]
+        stamps, unmasked, covered, n = _stamps(context, measured, ra[on], dec[on])
         if covered == 0 or not stamps:
             flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else MEASUREMENT_FLAGS["NO_DATA"]
-            flag_rows(rows, flag | task.flags, n or 0)
+            flag_rows([rows[k] for k in kept], flag | task.flags, n or 0)
             return GroupResult(task.task_id, rows, chains)
-        results = measure_group(stamps, [engine_id(i) for i in ids], context.bank,
+        results = measure_group(stamps, [engine_id(ids[k]) for k in kept], context.bank,
                                 context.measure_config)
-        for k, (m, i) in enumerate(zip(results, members)):
+        for k, m, i in zip(kept, results, measured):
             r = rows[k] = measured_row(m, cat, i, task.group_id, task.group_size,
                                        context.zero_point, task.flags, len(stamps),
                                        len(context.exposures), n, float(np.mean(unmasked)))
