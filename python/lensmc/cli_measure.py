@@ -94,7 +94,8 @@ def add_measure_parser(subparsers):
     fit.add_argument("--noise", choices=("background", "weight"),
                      help="pixel weights from the local background (default) or the maps")
     fit.add_argument("--star-size-cut", type=float, metavar="ARCSEC",
-                     help="zero shear weight unless RE exceeds this (default 0.15)")
+                     help="zero shear weight unless RE_CIRC, the shear-invariant "
+                          "sqrt(ab) size, exceeds this (default 0.15)")
     out = p.add_argument_group("output and running")
     out.add_argument("--output", required=True, metavar="FILE",
                      help="catalogue: FITS binary table, or HDF5 for .h5/.hdf5")
