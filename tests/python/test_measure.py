@@ -622,6 +622,10 @@ def test_shear_bias_of_rotated_pairs(bank, convolver, euclid_psf):
                                  g=g, pair=s * PAIRS_PER_SHEAR + p, e_true=e_sheared))
     config = lensmc.MeasureConfig()
     config.seed = 8
+    # r_e 0.2" with |e| up to 0.7 reaches the star/galaxy cut on sqrt(ab) (RE_CIRC): a cut
+    # that keeps one member of a pair and not the other breaks its shape-noise cancellation,
+    # so it is off here (the cut's selection is measured in benchmarks/selection_cuts.py).
+    config.star_size_cut = 0.0
     weight = np.ones((N, N))
 
     def run(job):
