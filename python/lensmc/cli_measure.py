@@ -109,6 +109,9 @@ def add_measure_parser(subparsers):
     out.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="run the groups on this running dask.distributed scheduler "
                           "(started with `dask scheduler` and `dask worker`, or dask-jobqueue)")
+    out.add_argument("--tile-size", type=float, metavar="ARCSEC",
+                     help="side of the sky tiles sent to the workers (default 60; results "
+                          "do not depend on it)")
     out.add_argument("--checkpoint", metavar="FILE",
                      help="record finished groups here and resume from it")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -214,7 +217,7 @@ def run_measure(args):
         raise InvalidArgumentError(f"measurement settings: {error}") from None
     config = PipelineConfig()
     for option, name in (("r_friend", "r_friend"), ("max_group_size", "max_group_size"),
-                         ("noise", "noise")):
+                         ("noise", "noise"), ("tile_size", "tile_size")):
         if getattr(args, option) is not None:
             setattr(config, name, getattr(args, option))
     config.validate()

@@ -3,10 +3,10 @@
 The run's inputs travel once per worker, inside a worker plugin that builds the worker's
 context in its ``setup`` (also on workers that join late or replace a lost one). The
 plugin is registered under a name keyed by the run's fingerprint, tasks look it up on
-their worker, and it is removed when the run ends. A batch lost with its worker is rerun
-by the scheduler; its rows are recorded once, when it first completes. A batch that raises
+their worker, and it is removed when the run ends. A tile lost with its worker is rerun
+by the scheduler; its rows are recorded once, when it first completes. A tile that raises
 (the group function itself never does; a worker can still fail, e.g. out of memory) is
-retried, and if it fails again its objects come back flagged MEASUREMENT_ERROR.
+retried, and if it keeps failing its objects come back flagged MEASUREMENT_ERROR.
 """
 
 from __future__ import annotations
@@ -16,13 +16,13 @@ from typing import Any, Iterator, List, Optional, Sequence
 
 from distributed import WorkerPlugin, as_completed, get_worker
 
-from .executor import RunInputs, batches, measure_batch
+from .executor import RunInputs, measure_batch
 from .group_measurement import GroupResult, WorkerContext, failed_result
 from .tasks import GroupTask
 
 __all__ = ["DaskExecutor"]
 
-#: Times a failed batch is run again before its objects are flagged.
+#: Times a failed tile is run again before its objects are flagged.
 RETRIES = 2
 
 log = logging.getLogger(__name__)
@@ -68,18 +68,18 @@ class DaskExecutor:
         self.client = client
         self.workers = max(1, len(client.scheduler_info().get("workers", {})))
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as its batch finishes."""
-        if not tasks:  # all resumed: do not send the inputs for nothing
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as its tile finishes."""
+        if not any(tiles):  # all resumed: do not send the inputs for nothing
             return
         plugin = _ContextPlugin(self.inputs)
         self.client.register_plugin(plugin, name=plugin.name)
         futures, submitted = [], {}
-        for batch in batches(tasks, self.workers):
-            future = self.client.submit(_dask_batch, plugin.name, batch, pure=False,
+        for tile in tiles:
+            future = self.client.submit(_dask_batch, plugin.name, list(tile), pure=False,
                                         retries=RETRIES)
             futures.append(future)
-            submitted[future.key] = batch
+            submitted[future.key] = tile
         try:
             for future in as_completed(futures, loop=self.client.loop):
                 if future.status == "error":

@@ -14,8 +14,8 @@ numbers. Nothing relies on fork: the local pool starts its workers from a clean 
 - :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
   that Dask is imported only when used).
 
-Tasks are sent in batches of groups in catalogue order (a batch is the natural place for a
-sky tile of groups to become the unit of work). Results come back in completion order;
+Tasks are sent by sky tile (:mod:`.tiles`), one tile per call of :func:`measure_batch`, in
+the order of the tiles' first tasks. Results come back in completion order;
 the run orders the rows by catalogue position, so the output does not depend on the
 executor or the number of workers.
 """
@@ -33,6 +33,7 @@ import numpy as np
 
 from ..errors import InvalidArgumentError
 from ..rendering import TemplateBank
+from .fits_windows import release_windows
 from .group_measurement import GroupResult, WorkerContext, measure_group_task
 from .inputs import ExposureInput, PSFInput
 from .tasks import GroupTask
@@ -40,7 +41,7 @@ from .tasks import GroupTask
 if TYPE_CHECKING:  # run.py imports this module
     from .run import PipelineConfig
 
-__all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ThreadExecutor",
+__all__ = ["RunInputs", "measure_batch", "InProcessExecutor", "ThreadExecutor",
            "LocalPoolExecutor", "connect"]
 
 log = logging.getLogger(__name__)
@@ -102,15 +103,14 @@ class RunInputs:
 
 
 def measure_batch(context: WorkerContext, tasks: Sequence[GroupTask]) -> List[GroupResult]:
-    """Measure a batch of tasks, in order; the one task function of every executor."""
-    return [measure_group_task(context, task) for task in tasks]
+    """Measure a tile's tasks, in order; the one task function of every executor.
 
-
-def batches(tasks: Sequence[GroupTask], workers: int, largest: int = 8) -> List[List[GroupTask]]:
-    """Consecutive batches of about a quarter of an even share, 1 to `largest` tasks each:
-    small enough to balance the load, large enough to amortise a round trip."""
-    size = max(1, min(largest, len(tasks) // (4 * max(workers, 1))))
-    return [list(tasks[k:k + size]) for k in range(0, len(tasks), size)]
+    Files read by windows are unmapped afterwards, so what a worker holds between tiles
+    does not grow with the exposures it has read from."""
+    try:
+        return [measure_group_task(context, task) for task in tasks]
+    finally:
+        release_windows(context.exposures)
 
 
 class InProcessExecutor:
@@ -120,10 +120,11 @@ class InProcessExecutor:
         self.context = context
         self.workers = 1
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as it finishes."""
-        for task in tasks:
-            yield measure_group_task(self.context, task)
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as it finishes, tile after tile."""
+        for tile in tiles:
+            for task in tile:
+                yield measure_group_task(self.context, task)
 
 
 class ThreadExecutor:
@@ -137,11 +138,10 @@ class ThreadExecutor:
         self.context = context
         self.workers = threads
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as its batch finishes."""
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as its tile finishes."""
         with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
-            futures = [pool.submit(measure_batch, self.context, batch)
-                       for batch in batches(tasks, self.workers)]
+            futures = [pool.submit(measure_batch, self.context, tile) for tile in tiles]
             try:
                 for future in concurrent.futures.as_completed(futures):
                     yield from future.result()
@@ -188,8 +188,8 @@ class LocalPoolExecutor:
         self.workers = workers
         self.start_method = start_method
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as its batch finishes."""
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as its tile finishes."""
         context = multiprocessing.get_context(self.start_method)
         if self.start_method == "forkserver":
             # Imported once by the server, not by every worker (only the first server
@@ -198,8 +198,7 @@ class LocalPoolExecutor:
         with concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=context, initializer=_start_pool_worker,
                 initargs=(self.inputs,)) as pool:
-            futures = [pool.submit(_pool_batch, self.inputs.key, batch)
-                       for batch in batches(tasks, self.workers)]
+            futures = [pool.submit(_pool_batch, self.inputs.key, list(tile)) for tile in tiles]
             try:
                 for future in concurrent.futures.as_completed(futures):
                     yield from future.result()

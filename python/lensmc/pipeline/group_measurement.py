@@ -175,6 +175,12 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
     return stamps, unmasked, covered, n
 
 
+def _frames(context: WorkerContext) -> int:
+    """Exposures of the run: the detectors of one exposure (one ``frame``) count once."""
+    return len({e.frame if e.frame is not None else k
+                for k, e in enumerate(context.exposures)})
+
+
 def failed_result(catalogue: Mapping[str, np.ndarray], task: GroupTask) -> GroupResult:
     """The result of a task whose worker failed: its rows, flagged MEASUREMENT_ERROR."""
     rows = [empty_row(int(catalogue["id"][i]), task.group_id, task.group_size)
@@ -216,7 +222,7 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
         for k, (m, i) in enumerate(zip(results, members)):
             r = rows[k] = measured_row(m, cat, i, task.group_id, task.group_size,
                                        context.zero_point, task.flags, len(stamps),
-                                       len(context.exposures), n, float(np.mean(unmasked)))
+                                       _frames(context), n, float(np.mean(unmasked)))
             if context.measure_config.keep_chain:
                 chain = np.asarray(m["chain"], dtype=np.float64)
                 if chain.size:

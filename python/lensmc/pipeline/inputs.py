@@ -231,8 +231,14 @@ class ExposureInput:
     rms : numpy.ndarray or None
         Noise rms in ADU instead of `weight` (weight = 1 / rms^2; rms <= 0 or non-finite
         marks a bad pixel).
+    frame : str or None
+        The exposure this image belongs to: the detectors of one multi-extension exposure
+        share it (coverage counts exposures, not detectors); None: an exposure of its own.
     pixel_scale : float
         Set from the WCS: local pixel scale at the image centre, arcsec/pixel.
+
+    The maps may also be :class:`~.fits_windows.FitsWindow` objects (all of them, when the
+    image is one), read window by window from their files instead of held in memory.
     """
 
     image: np.ndarray
@@ -246,9 +252,33 @@ class ExposureInput:
     segmentation: Optional[np.ndarray] = None
     name: str = "exposure"
     rms: Optional[np.ndarray] = None
+    frame: Optional[str] = None
     pixel_scale: float = field(default=np.nan, init=False)
 
     def __post_init__(self):
+        if _is_windowed(self.image):
+            self._check_windowed()
+        else:
+            self._check_arrays()
+        for key in ("gain", "exposure_time", "zero_point", "bias"):
+            value = getattr(self, key)
+            try:
+                value = float(value)
+            except (TypeError, ValueError):
+                value = np.nan
+            if not np.isfinite(value):
+                raise InvalidArgumentError(f"{self.name}.{key}: must be a finite number, got "
+                                           f"{getattr(self, key)!r}")
+            setattr(self, key, value)
+        if self.gain <= 0 or self.exposure_time <= 0:
+            raise InvalidArgumentError(f"{self.name}: gain and exposure_time must be positive")
+        self.wcs = as_wcs(self.wcs, f"{self.name}.wcs")
+        ny, nx = self.image.shape
+        self.pixel_scale = wcs_pixel_scale(self.wcs, 0.5 * (nx - 1), 0.5 * (ny - 1),
+                                           f"{self.name}.wcs")
+
+    def _check_arrays(self):
+        """Validate and convert in-memory maps."""
         self.image = as_image(self.image, f"{self.name}.image")
         shape = self.image.shape
         if self.rms is not None:
@@ -283,22 +313,22 @@ class ExposureInput:
                                            f"array, got dtype {seg.dtype}")
             self._check_shape(seg, "segmentation")
             self.segmentation = np.ascontiguousarray(seg, dtype=np.int64)
-        for key in ("gain", "exposure_time", "zero_point", "bias"):
-            value = getattr(self, key)
-            try:
-                value = float(value)
-            except (TypeError, ValueError):
-                value = np.nan
-            if not np.isfinite(value):
-                raise InvalidArgumentError(f"{self.name}.{key}: must be a finite number, got "
-                                           f"{getattr(self, key)!r}")
-            setattr(self, key, value)
-        if self.gain <= 0 or self.exposure_time <= 0:
-            raise InvalidArgumentError(f"{self.name}: gain and exposure_time must be positive")
-        self.wcs = as_wcs(self.wcs, f"{self.name}.wcs")
-        ny, nx = shape
-        self.pixel_scale = wcs_pixel_scale(self.wcs, 0.5 * (nx - 1), 0.5 * (ny - 1),
-                                           f"{self.name}.wcs")
+
+    def _check_windowed(self):
+        """Maps read from files by windows (:mod:`.fits_windows`): converted window by
+        window when read; here only their shapes are checked."""
+        if self.rms is not None:
+            if self.weight is not None:
+                raise InvalidArgumentError(f"{self.name}: give a weight map or an rms map, "
+                                           f"not both")
+            self.weight, self.rms = self.rms, None
+        for what in ("weight", "mask", "segmentation"):
+            array = getattr(self, what)
+            if array is not None:
+                if not _is_windowed(array):
+                    raise InvalidArgumentError(f"{self.name}.{what}: an image read from a "
+                                               f"file needs its maps read from files too")
+                self._check_shape(array, what)
 
     def _check_shape(self, array, what):
         if array.shape != self.image.shape:
@@ -387,6 +417,13 @@ class PSFInput:
                                               f"({x:.1f}, {y:.1f}))")
         total = image.sum()
         return image / total if np.isfinite(total) and total > 0 else image
+
+
+def _is_windowed(array):
+    """True for a map read from its file by windows (:mod:`.fits_windows`)."""
+    from .fits_windows import FitsWindow, MaskUnion
+
+    return isinstance(array, (FitsWindow, MaskUnion))
 
 
 def _header_number(header, keys, override, name, default=None):

@@ -31,10 +31,12 @@ from .catalogue import build_chain_table, build_table
 from .checkpoint import Checkpoint, fingerprint
 from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
+from .fits_windows import fingerprint_view
 from .inputs import ExposureInput, PSFInput, read_catalogue
 from .progress import Progress, summarise
 from .stamp_sizing import STAMP_SIZES
 from .tasks import build_tasks
+from .tiles import build_tiles
 
 __all__ = ["PipelineConfig", "measure_catalogue", "measure_config_to_dict",
            "measure_config_from_dict"]
@@ -63,6 +65,10 @@ class PipelineConfig:
         Side of the 3x3 grid of the local WCS fit, arcsec (paper: 0.3").
     pixel_scale : float or None
         Pixel scale (arcsec) to size the Jacobian grid; None: each exposure's, from its WCS.
+    tile_size : float or None
+        Side of the sky tiles sent to the workers, arcsec (:mod:`.tiles`); None: the whole
+        field is one tile. Decides only how the work is cut, never the rows, so it is
+        left out of the checkpoint's fingerprint.
     """
 
     r_friend: float = 1.0
@@ -72,6 +78,7 @@ class PipelineConfig:
     size_factor: float = 18.0
     jacobian_grid: float = 0.3
     pixel_scale: Optional[float] = None
+    tile_size: Optional[float] = 60.0
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""
@@ -91,6 +98,9 @@ class PipelineConfig:
         if self.pixel_scale is not None and not (np.isfinite(self.pixel_scale)
                                                  and self.pixel_scale > 0):
             raise InvalidArgumentError("pixel_scale: must be positive (or None)")
+        if self.tile_size is not None and not (np.isfinite(self.tile_size)
+                                               and self.tile_size > 0):
+            raise InvalidArgumentError("tile_size: must be positive (or None)")
 
 
 # The schema-driven serialisation, under the names this module has always exported.
@@ -131,7 +141,7 @@ def _check_inputs(exposures, psfs, workers, threads, client):
 
 
 def _executor(inputs, bank, todo, workers, threads, client):
-    """The executor of a run and its name (one task needs no pool)."""
+    """The executor of a run and its name (one tile needs no pool)."""
     if client is not None:
         from .dask_executor import DaskExecutor  # Dask is imported only when used
 
@@ -144,8 +154,8 @@ def _executor(inputs, bank, todo, workers, threads, client):
 
 
 def _execute(executor, todo, done, store, bar):
-    """Run `todo`, recording each result in `done` (and the checkpoint) once, as it comes
-    back; returns the number of objects measured."""
+    """Run the tiles `todo`, recording each result in `done` (and the checkpoint) once, as
+    it comes back; returns the number of objects measured."""
     measured = 0
     try:
         for result in executor.run(todo):
@@ -219,16 +229,17 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     cat = read_catalogue(catalogue, wcs=exposures[0].wcs)
     zero_point = float(np.mean([e.zero_point for e in exposures]))
     tasks = build_tasks(cat, config.r_friend, config.max_group_size)
-    settings = {"pipeline": dict(config.__dict__),
+    # Every setting that can change a row (the tiling cannot: it is left out).
+    settings = {"pipeline": {k: v for k, v in config.__dict__.items() if k != "tile_size"},
                 "measure": measure_config_to_dict(measure_config)}
     bank = bank or TemplateBank()
 
     done, store, key = {}, None, None
     if checkpoint:
-        key = fingerprint(exposures, psfs, cat, settings)
+        key = fingerprint([fingerprint_view(e) for e in exposures], psfs, cat, settings)
         store = Checkpoint(checkpoint, key)
         done = store.resume(t.task_id for t in tasks)
-    todo = [t for t in tasks if t.task_id not in done]
+    todo = build_tiles([t for t in tasks if t.task_id not in done], cat, config.tile_size)
     # The workers' key: the fingerprint when there is one, else any name unique to the run.
     inputs = RunInputs(key=key or uuid.uuid4().hex, exposures=exposures, psfs=psfs,
                        catalogue=cat, config=config, measure_config=settings["measure"],
