@@ -21,6 +21,12 @@ order; ``--psf`` once for all or once per image; header overrides (``--zero-poin
 ``--gain``, ``--exptime``, ``--bias``, ``--oversampling``) take one value for all or one per
 image. The command exits with status 2 for unusable arguments; objects that cannot be
 measured get a flag in FIT_FLAGS and a row.
+
+An ``--image`` may be a multi-extension file with one image HDU per detector, each with its
+own WCS: its ``--weight``/``--rms``/``--mask``/``--good-mask``/``--segmentation`` files then
+have the same HDU layout (matched by EXTNAME, else by order) and its ``--psf`` holds one PSF
+for all detectors or one per detector. Such exposures are read by windows (never whole) and
+need ``--catalog`` (RA/DEC); neighbours are masked only through given segmentation maps.
 """
 
 import sys
@@ -43,8 +49,9 @@ def add_measure_parser(subparsers):
                     "jointly over the exposures, and write a FITS (or HDF5) catalogue.")
     inputs = p.add_argument_group("inputs")
     inputs.add_argument("--image", action="append", required=True, metavar="FITS",
-                        help="exposure (repeat for several); header: GAIN, EXPTIME, "
-                             "ZP/MAGZP/MAGZERO, BIAS, and the WCS")
+                        help="exposure (repeat for several), one image or a multi-extension "
+                             "file of detectors; header: GAIN, EXPTIME, ZP/MAGZP/MAGZERO, "
+                             "BIAS, and the WCS")
     inputs.add_argument("--psf", action="append", required=True, metavar="FITS",
                         help="oversampled PSF image (header OVERSAMP, optional PSFCX/PSFCY); "
                              "once for all exposures or once per --image")
@@ -260,9 +267,12 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
                            write_catalogue)
     from .pipeline.detection import detect as sep_detect
     from .pipeline.detection import with_segmentation
+    from .pipeline.detectors import detector_count
 
     n, p = len(args.image), per_image
     start = time.perf_counter()
+    if any(detector_count(path) > 1 for path in args.image):
+        return _measure_detectors(args, format, measure_config, config, client, p, start)
     exposures = [load_exposure(args.image[k], weight=p["weights"][k], rms=p["rms"][k],
                                mask=p["masks"][k], good_mask=p["good"][k],
                                segmentation=p["segmentations"][k], gain=p["gains"][k],
@@ -285,6 +295,37 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
         print(f"lensmc measure: detected {len(catalogue)} objects", file=sys.stderr)
         if args.detections:
             catalogue.write(args.detections, format="fits", overwrite=True)
+    return _measure_and_write(args, format, exposures, psfs, catalogue, measure_config,
+                              config, client, start)
+
+
+def _measure_detectors(args, format, measure_config, config, client, p, start):
+    """The run when an --image is a multi-extension file: every detector (image HDU) of
+    every image is an input read by windows, its maps and PSFs in the image's layout."""
+    from .pipeline.detectors import open_exposure_file, open_psf_file
+
+    if not args.catalog:
+        raise InvalidArgumentError("--catalog: a multi-extension --image needs a catalogue "
+                                   "(detection runs on single images)")
+    exposures, psfs = [], []
+    for k, path in enumerate(args.image):
+        detectors = open_exposure_file(
+            path, weight=p["weights"][k], rms=p["rms"][k], mask=p["masks"][k],
+            good_mask=p["good"][k], segmentation=p["segmentations"][k], gain=p["gains"][k],
+            exposure_time=p["times"][k], zero_point=p["zero_points"][k], bias=p["biases"][k])
+        j = k if len(args.psf) == len(args.image) else 0
+        psfs += open_psf_file(args.psf[j], len(detectors), oversampling=p["oversampling"][j],
+                              image=str(path))
+        exposures += detectors
+    return _measure_and_write(args, format, exposures, psfs, args.catalog, measure_config,
+                              config, client, start)
+
+
+def _measure_and_write(args, format, exposures, psfs, catalogue, measure_config, config,
+                       client, start):
+    from .pipeline import measure_catalogue, write_catalogue
+
+    n = len(args.image)
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
                                config=config, workers=args.workers,
                                checkpoint=args.checkpoint, progress=not args.no_progress,

@@ -162,3 +162,24 @@ def test_layouts_that_do_not_match_name_the_hdu(sim, tmp_path):
     with pytest.raises(InvalidArgumentError, match="2 image HDU"):
         open_psf_file(tmp_path / "psf2.fits", 4, image=str(mef))
     assert len(open_psf_file(files.psf, 4)) == 4
+
+
+def test_cli_measures_a_detector_mef_and_names_a_bad_hdu(sim, runs, tmp_path, capsys):
+    from lensmc.cli import main
+    from lensmc.pipeline import read_catalogue_file
+
+    directory, files, _ = sim
+    catalogue = tmp_path / "catalogue.fits"
+    runs["catalogue"].write(catalogue)
+    output = tmp_path / "shear.fits"
+    common = ["measure", "--image", str(directory / "mef.fits"), "--psf", str(files.psf),
+              "--catalog", str(catalogue), "--fast", "--noise", "weight", "--no-progress"]
+    status = main([*common, "--weight", str(directory / "mef_weight.fits"),
+                   "--output", str(output)])
+    assert status == 0
+    table = read_catalogue_file(output)
+    assert_tables_identical(table, runs["mef"])
+    # A weight map with the layout of the single image, not the detectors'.
+    status = main([*common, "--weight", str(files.weight), "--output", str(tmp_path / "x.fits")])
+    assert status == 2
+    assert "1 image HDU(s)" in capsys.readouterr().err

@@ -3,7 +3,9 @@
 Inputs (:mod:`.inputs`: exposures, PSFs, catalogues, WCS adapters), detection with SEP
 (:mod:`.detection`), local WCS (:mod:`.local_wcs`), stamp sizes (:mod:`.stamp_sizing`),
 stamps with masks, background and noise (:mod:`.stamps`), friend-of-friend groups
-(:mod:`.grouping`) and the tasks made of them (:mod:`.tasks`), the measurement of one group
+(:mod:`.grouping`), the tasks made of them (:mod:`.tasks`) and the sky tiles that carry
+them to the workers (:mod:`.tiles`), exposures read by windows from (multi-extension)
+files (:mod:`.fits_windows`, :mod:`.detectors`), the measurement of one group
 from an explicit worker context (:mod:`.group_measurement`), rows (:mod:`.rows`),
 checkpoints (:mod:`.checkpoint`), the executors (:mod:`.executor`: in-process, threads,
 local processes; :mod:`.dask_executor`: a Dask cluster), progress and the run summary
@@ -30,6 +32,7 @@ from .catalogue import (
 )
 from .detection import DetectionConfig, DetectionResult, detect, detect_and_segment, \
     remap_segmentation, with_segmentation
+from .detectors import open_exposure_file, open_psf_file
 from .grouping import friends_of_friends
 from .inputs import ExposureInput, GalSimWCS, PSFInput, galsim_wcs, load_exposure, load_psf, \
     read_catalogue
@@ -40,7 +43,8 @@ __all__ = [
     "ALL_FLAGS", "CHAIN_COLUMNS", "COLUMNS", "DetectionConfig", "DetectionResult",
     "ExposureInput", "GalSimWCS", "PIPELINE_FLAGS", "PSFInput", "PipelineConfig",
     "build_chain_table", "detect", "detect_and_segment", "friends_of_friends", "galsim_wcs",
-    "load_exposure", "load_psf", "local_jacobian", "measure_catalogue", "read_catalogue",
+    "load_exposure", "load_psf", "local_jacobian", "measure_catalogue", "open_exposure_file",
+    "open_psf_file", "read_catalogue",
     "read_catalogue_file", "remap_segmentation", "tangent_plane", "with_segmentation",
     "write_catalogue",
 ]
