@@ -7,10 +7,10 @@ with a 72 x 72 patch of Gaussian noise around it (the pixels a stamp and its bac
 estimate read; the rest of the image is never looked at, so it costs nothing to leave it
 zero and the 12k file is written in seconds). The run is MAP only, in one fresh child
 process of this interpreter that opens the exposure by windows
-(:func:`lensmc.pipeline.open_exposure_file`) and measures every object, like a worker with
-one tile per group row of the grid; its peak resident set (``ru_maxrss``, which counts the
-memory-mapped file pages it touched) is reported with the exposure's in-memory size for
-comparison::
+(:func:`lensmc.pipeline.open_exposure_file`) and measures every object in 60" tiles, as a
+worker does; its peak resident set (``ru_maxrss``: everything the process held, the
+interpreter, lensmc and the template bank included) is reported with the exposure's
+in-memory size for comparison::
 
     .venv/bin/python benchmarks/worker_memory.py [--objects 500] [--json out.json]
 

@@ -183,3 +183,37 @@ def test_cli_measures_a_detector_mef_and_names_a_bad_hdu(sim, runs, tmp_path, ca
     status = main([*common, "--weight", str(files.weight), "--output", str(tmp_path / "x.fits")])
     assert status == 2
     assert "1 image HDU(s)" in capsys.readouterr().err
+
+
+def test_checkpoint_of_windowed_inputs_resumes_and_refuses_a_changed_file(sim, tmp_path):
+    import shutil
+
+    _, files, truth = sim
+    image = tmp_path / "image.fits"
+    shutil.copy(files.image, image)
+    psf = load_psf(files.psf)
+    checkpoint = tmp_path / "run.jsonl"
+    catalogue = truth[:3]
+
+    def run():
+        return measure_catalogue(open_exposure_file(image), [psf], catalogue,
+                                 measure_config=fast(), checkpoint=checkpoint, progress=False)
+
+    first = run()
+    lines = checkpoint.read_text().count("\n")
+    assert_tables_identical(first, run())  # resumed: nothing measured again
+    assert checkpoint.read_text().count("\n") == lines
+    with fits.open(image, mode="update") as hdus:  # one pixel changes
+        hdus[0].data[5, 5] += 1.0
+    with pytest.raises(InvalidArgumentError, match="checkpoint"):
+        run()
+
+
+def test_detector_run_on_two_processes_with_small_tiles_gives_the_same_rows(sim, runs):
+    directory, files, _ = sim
+    mef = open_exposure_file(directory / "mef.fits", weight=directory / "mef_weight.fits")
+    psf = load_psf(files.psf)
+    table = measure_catalogue(mef, [psf] * len(mef), runs["catalogue"], measure_config=fast(),
+                              config=PipelineConfig(noise="weight", tile_size=10.0),
+                              workers=2, progress=False)
+    assert_tables_identical(table, runs["mef"])

@@ -105,7 +105,7 @@ class RunInputs:
 def measure_batch(context: WorkerContext, tasks: Sequence[GroupTask]) -> List[GroupResult]:
     """Measure a tile's tasks, in order; the one task function of every executor.
 
-    Files read by windows are unmapped afterwards, so what a worker holds between tiles
+    Files read by windows are closed afterwards, so what a worker holds between tiles
     does not grow with the exposures it has read from."""
     try:
         return [measure_group_task(context, task) for task in tasks]

@@ -2,10 +2,11 @@
 
 A :class:`FitsWindow` stands for one 2-D image HDU of a file: it has a ``shape`` and a
 ``dtype`` and answers ``array[y0:y1, x0:x1]`` (and single pixels) by reading that window
-only, through a memory-mapped file and astropy's section reads. It pickles as its path,
+only, through astropy's section reads (a seek and a read of the window's rows; see
+:data:`MEMMAP`). It pickles as its path,
 HDU and shape, so a run's inputs sent to a worker are a few hundred bytes per detector
 whatever the size of the exposure, and the worker touches only the pixels its stamps need.
-:func:`release_windows` unmaps the files (after each tile), so the memory a worker holds
+:func:`release_windows` closes the files (after each tile), so the memory a worker holds
 follows its tile, not the exposures.
 
 Each map kind turns the stored values into what the pipeline uses, window by window, in
@@ -41,6 +42,11 @@ __all__ = ["FitsWindow", "MaskUnion", "release_windows", "file_digest", "fingerp
 KINDS = {"image": np.float64, "weight": np.float64, "rms": np.float64, "mask": np.bool_,
          "good": np.bool_, "segmentation": np.int64}
 
+#: Whether files are memory-mapped. Not by default: astropy's section reads then seek and
+#: read just the window's rows, while a mapped file keeps every page a window touched
+#: resident until the whole map goes (500 objects on a 12k x 12k exposure: a 238 MB peak
+#: mapped, 113 MB not; 2k x 2k: the same either way).
+MEMMAP = False
 _SAMPLE_BLOCKS = 64
 _SAMPLE_BYTES = 1 << 16
 
@@ -83,7 +89,7 @@ class FitsWindow:
             if self._file is None:
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    self._file = fits.open(self.path, memmap=True, lazy_load_hdus=True)
+                    self._file = fits.open(self.path, memmap=MEMMAP, lazy_load_hdus=True)
             # A section read: only the rows and columns of `key` come from the file.
             return np.asarray(self._file[self.hdu].section[key])
 
@@ -113,7 +119,7 @@ class FitsWindow:
         return raw.astype(np.int64)
 
     def release(self) -> None:
-        """Close (unmap) the file; the next read opens it again."""
+        """Close the file; the next read opens it again."""
         with self._lock:
             if self._file is not None:
                 self._file.close()
