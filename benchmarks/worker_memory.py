@@ -8,8 +8,9 @@ estimate read; the rest of the image is never looked at, so it costs nothing to 
 zero and the 12k file is written in seconds). The run is MAP only, in one fresh child
 process of this interpreter that opens the exposure by windows
 (:func:`lensmc.pipeline.open_exposure_file`) and measures every object in 60" tiles, as a
-worker does; its peak resident set (``ru_maxrss``: everything the process held, the
-interpreter, lensmc and the template bank included) is reported with the exposure's
+worker does; its peak resident set (``VmHWM`` of /proc/self/status, Linux: everything the
+process held, the interpreter, lensmc and the template bank included; not ``ru_maxrss``,
+which Linux carries over from the parent that forked the child) is reported with the exposure's
 in-memory size for comparison::
 
     .venv/bin/python benchmarks/worker_memory.py [--objects 500] [--json out.json]
@@ -26,7 +27,7 @@ import tempfile
 from pathlib import Path
 
 CHILD = r"""
-import json, resource, sys, time
+import json, sys, time
 import numpy as np
 from astropy.table import Table
 from lensmc import MeasureConfig
@@ -43,7 +44,9 @@ start = time.perf_counter()
 table = measure_catalogue(exposures, [PSFInput(image=psf / psf.sum(), oversampling=3)],
                           Table.read(catalogue), measure_config=config,
                           config=PipelineConfig(tile_size=60.0), progress=False)
-print(json.dumps({"peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+# VmHWM, not ru_maxrss: Linux carries the parent's peak across exec into ru_maxrss.
+status = dict(line.split(":", 1) for line in open("/proc/self/status"))
+print(json.dumps({"peak_rss_mb": int(status["VmHWM"].split()[0]) / 1024,
                   "seconds": time.perf_counter() - start, "objects": len(table),
                   "flagged": int((table["FIT_FLAGS"] != 0).sum())}))
 """

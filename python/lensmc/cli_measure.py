@@ -25,8 +25,10 @@ measured get a flag in FIT_FLAGS and a row.
 An ``--image`` may be a multi-extension file with one image HDU per detector, each with its
 own WCS: its ``--weight``/``--rms``/``--mask``/``--good-mask``/``--segmentation`` files then
 have the same HDU layout (matched by EXTNAME, else by order) and its ``--psf`` holds one PSF
-for all detectors or one per detector. Such exposures are read by windows (never whole) and
-need ``--catalog`` (RA/DEC); neighbours are masked only through given segmentation maps.
+for all detectors or one per detector. Such exposures need ``--catalog`` (RA/DEC);
+neighbours are masked only through given segmentation maps. Exposures are read by windows,
+never whole, when nothing needs the whole image: a multi-extension image, or a catalogue
+with ``--segmentation`` maps or ``--no-segmentation``.
 """
 
 import sys
@@ -122,6 +124,9 @@ def add_measure_parser(subparsers):
     out.add_argument("--checkpoint", metavar="FILE",
                      help="record finished groups here and resume from it")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
+    out.add_argument("--log-file", metavar="FILE",
+                     help="append one JSON line per finished sky tile (objects, flags, "
+                          "workers, times) and the run summary to FILE")
     p.set_defaults(func=run_measure)
 
 
@@ -237,8 +242,13 @@ def run_measure(args):
     if args.chains and args.fast:
         raise InvalidArgumentError("--chains: there are no chains with --fast (MAP only)")
 
+    handler = _log_handler(args.log_file) if args.log_file else None
     # Before reading any pixels, so that an unreachable scheduler fails fast.
-    client = _connect(args.scheduler) if args.scheduler else None
+    try:
+        client = _connect(args.scheduler) if args.scheduler else None
+    except BaseException:
+        _close_log(handler)
+        raise
     try:
         return _load_and_measure(args, format, measure_config, config, detection, client,
                                  dict(weights=weights, rms=rms, masks=masks, good=good,
@@ -248,6 +258,49 @@ def run_measure(args):
     finally:
         if client is not None:
             client.close()
+        _close_log(handler)
+
+
+def _log_handler(path):
+    """A handler writing the run's tile records and summary to `path`, one JSON object
+    per line (the records' messages are JSON already; the summary is wrapped)."""
+    import json
+    import logging
+
+    _check_output(path, "--log-file")
+
+    class _JsonLines(logging.Formatter):
+        def format(self, record):
+            message = record.getMessage()
+            if record.name == "lensmc.tiles":
+                return message
+            return json.dumps({"event": "summary", "message": message})
+
+    try:
+        handler = logging.FileHandler(path, encoding="utf-8")
+    except OSError as error:
+        raise InvalidArgumentError(f"--log-file: {path} cannot be written "
+                                   f"({error.strerror})") from None
+    handler.setFormatter(_JsonLines())
+    handler.setLevel(logging.INFO)
+    handler.previous_levels = {}
+    for name in ("lensmc.tiles", "lensmc.pipeline.run"):
+        logger = logging.getLogger(name)
+        handler.previous_levels[name] = logger.level
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    return handler
+
+
+def _close_log(handler):
+    import logging
+
+    if handler is None:
+        return
+    for name, level in handler.previous_levels.items():
+        logging.getLogger(name).removeHandler(handler)
+        logging.getLogger(name).setLevel(level)
+    handler.close()
 
 
 def _connect(address):
@@ -271,7 +324,11 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
 
     n, p = len(args.image), per_image
     start = time.perf_counter()
-    if any(detector_count(path) > 1 for path in args.image):
+    # Read by windows (never whole) unless a whole-image step needs the pixels: SEP
+    # detection, or SEP segmentation of a given catalogue.
+    given_segmentation = all(s is not None for s in p["segmentations"])
+    if any(detector_count(path) > 1 for path in args.image) or (
+            args.catalog and (args.no_segmentation or given_segmentation)):
         return _measure_detectors(args, format, measure_config, config, client, p, start)
     exposures = [load_exposure(args.image[k], weight=p["weights"][k], rms=p["rms"][k],
                                mask=p["masks"][k], good_mask=p["good"][k],
@@ -300,8 +357,8 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
 
 
 def _measure_detectors(args, format, measure_config, config, client, p, start):
-    """The run when an --image is a multi-extension file: every detector (image HDU) of
-    every image is an input read by windows, its maps and PSFs in the image's layout."""
+    """The run on inputs read by windows: every detector (image HDU) of every image is an
+    input, its maps and PSFs in the image's layout (a single image is one detector)."""
     from .pipeline.detectors import open_exposure_file, open_psf_file
 
     if not args.catalog:

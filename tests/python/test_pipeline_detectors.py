@@ -217,3 +217,21 @@ def test_detector_run_on_two_processes_with_small_tiles_gives_the_same_rows(sim,
                               config=PipelineConfig(noise="weight", tile_size=10.0),
                               workers=2, progress=False)
     assert_tables_identical(table, runs["mef"])
+
+
+def test_direct_row_reads_scale_integers_and_blank_like_astropy(tmp_path):
+    rng = np.random.default_rng(0)
+    raw = rng.integers(-3000, 3000, size=(40, 50)).astype(np.int16)
+    raw[3, 4] = -32768
+    hdu = fits.PrimaryHDU(raw)
+    hdu.header["BSCALE"], hdu.header["BZERO"], hdu.header["BLANK"] = 0.5, 100.0, -32768
+    hdu.writeto(tmp_path / "int.fits")
+    with fits.open(tmp_path / "int.fits") as hdus:
+        expected = np.array(hdus[0].data, dtype=np.float64)
+    assert np.isnan(expected[3, 4])
+    window = FitsWindow(tmp_path / "int.fits", 0, (40, 50), "image")
+    np.testing.assert_array_equal(window[0:40, 0:50], expected)
+    np.testing.assert_array_equal(window[2:9, 3:11], expected[2:9, 3:11])
+    assert window[7, 9] == expected[7, 9]
+    np.testing.assert_array_equal(window[5, 2:6], expected[5, 2:6])  # via astropy
+    window.release()

@@ -72,3 +72,35 @@ def test_catalogue_does_not_depend_on_the_tile_size(field, bank):
                                  config=PipelineConfig(tile_size=10.0), bank=bank,
                                  progress=False, threads=2)
     assert_tables_identical(tables[0], threaded)
+
+
+def test_log_file_has_one_json_line_per_tile_and_the_summary_names_workers(field, tmp_path,
+                                                                           capsys):
+    import json
+
+    from astropy.table import Table
+
+    from lensmc.cli import main
+    from lensmc.pipeline.progress import summarise
+
+    result, _, _, catalogue = field
+    cat = tmp_path / "cat.fits"
+    Table(catalogue).write(cat)
+    log = tmp_path / "run.jsonl"
+    images = [a for e in result.exposures for a in ("--image", str(e.image))]
+    status = main(["measure", *images, "--psf", str(result.exposures[0].psf), "--catalog",
+                   str(cat), "--fast", "--tile-size", "10", "--output",
+                   str(tmp_path / "out.fits"), "--log-file", str(log), "--no-progress",
+                   "--no-segmentation"])
+    assert status == 0
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    tiles = [r for r in records if r["event"] == "tile"]
+    assert sum(r["objects"] for r in tiles) == len(catalogue)
+    assert len({r["tile"] for r in tiles}) == len(tiles) > 1
+    assert all(r["workers"] and r["measure_seconds"] > 0 for r in tiles)
+    [summary] = [r for r in records if r["event"] == "summary"]
+    assert "per worker:" in summary["message"]
+    # The rates: objects over measuring seconds, by worker.
+    s = summarise([], 0, 1.0, "processes", 2, {"a:1": (10, 2.0), "b:2": (6, 3.0)})
+    assert s.worker_rates() == {"a:1": 5.0, "b:2": 2.0}
+    assert "a:1 10 obj at 5.00/s" in str(s)

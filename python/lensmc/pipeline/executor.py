@@ -26,6 +26,9 @@ import concurrent.futures
 import inspect
 import logging
 import multiprocessing
+import os
+import socket
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
@@ -55,6 +58,12 @@ CONNECT_TIMEOUT = 10.0
 #: forkserver).
 START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() \
     else "spawn"
+
+
+def worker_name() -> str:
+    """This process as the run's summary and log name a worker: ``host:pid`` (asked at
+    each call: a forked worker has another pid than the process it came from)."""
+    return f"{socket.gethostname()}:{os.getpid()}"
 
 
 def bank_parameters(bank: TemplateBank) -> Dict[str, float]:
@@ -107,8 +116,17 @@ def measure_batch(context: WorkerContext, tasks: Sequence[GroupTask]) -> List[Gr
 
     Files read by windows are closed afterwards, so what a worker holds between tiles
     does not grow with the exposures it has read from."""
+    results = []
     try:
-        return [measure_group_task(context, task) for task in tasks]
+        for task in tasks:
+            start = time.perf_counter()
+            result = measure_group_task(context, task)
+            # Who measured the task and for how long, for the run's per-worker rates and
+            # its log (not part of the rows).
+            result.worker = worker_name()
+            result.seconds = time.perf_counter() - start
+            results.append(result)
+        return results
     finally:
         release_windows(context.exposures)
 
@@ -123,8 +141,7 @@ class InProcessExecutor:
     def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
         """Yield each task's result as it finishes, tile after tile."""
         for tile in tiles:
-            for task in tile:
-                yield measure_group_task(self.context, task)
+            yield from measure_batch(self.context, tile)
 
 
 class ThreadExecutor:

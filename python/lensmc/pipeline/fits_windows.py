@@ -2,7 +2,8 @@
 
 A :class:`FitsWindow` stands for one 2-D image HDU of a file: it has a ``shape`` and a
 ``dtype`` and answers ``array[y0:y1, x0:x1]`` (and single pixels) by reading that window
-only, through astropy's section reads (a seek and a read of the window's rows; see
+only: one read per row of the window from a plain file (astropy's section reads, for
+compressed files and other keys, do the same row by row with more overhead per row; see
 :data:`MEMMAP`). It pickles as its path,
 HDU and shape, so a run's inputs sent to a worker are a few hundred bytes per detector
 whatever the size of the exposure, and the worker touches only the pixels its stamps need.
@@ -71,6 +72,8 @@ class FitsWindow:
         self.path, self.hdu, self.shape, self.kind = str(path), int(hdu), tuple(shape), kind
         self.dtype = np.dtype(KINDS[kind])
         self._file: Optional[fits.HDUList] = None
+        self._fd: Optional[int] = None
+        self._direct: Optional[tuple] = None
         self._lock = threading.Lock()
 
     ndim = 2
@@ -84,13 +87,52 @@ class FitsWindow:
     def __repr__(self) -> str:
         return f"FitsWindow({self.path!r}, hdu={self.hdu}, shape={self.shape}, {self.kind})"
 
+    def _open(self) -> None:
+        """Open the file; for a plain (uncompressed) file also note where the HDU's data
+        start and how they are stored, for direct row reads."""
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._file = fits.open(self.path, memmap=MEMMAP, lazy_load_hdus=True)
+        hdu = self._file[self.hdu]
+        header = hdu.header
+        self._direct = None
+        compressed = self._file._file.compression is not None
+        if not compressed and not isinstance(hdu, fits.CompImageHDU):
+            bitpix = int(header["BITPIX"])
+            dtype = {8: ">u1", 16: ">i2", 32: ">i4", 64: ">i8", -32: ">f4", -64: ">f8"}[bitpix]
+            self._direct = (int(self._file.fileinfo(self.hdu)["datLoc"]), np.dtype(dtype),
+                            float(header.get("BSCALE", 1.0)), float(header.get("BZERO", 0.0)),
+                            header.get("BLANK") if bitpix > 0 else None)
+            self._fd = os.open(self.path, os.O_RDONLY)
+
+    def _rows(self, ys: int, ye: int, xs: int, xe: int) -> np.ndarray:
+        """Rows ys..ye-1, columns xs..xe-1 of a plain file: one read per row."""
+        start, dtype, bscale, bzero, blank = self._direct
+        ny, nx = self.shape
+        width = xe - xs
+        out = np.empty((max(ye - ys, 0), max(width, 0)), dtype=dtype)
+        for k, y in enumerate(range(ys, ye)):
+            offset = start + (y * nx + xs) * dtype.itemsize
+            out[k] = np.frombuffer(os.pread(self._fd, width * dtype.itemsize, offset), dtype)
+        if bscale == 1.0 and bzero == 0.0 and blank is None:
+            return out
+        # Scaled integers as astropy returns them (float), blanks as NaN.
+        values = out.astype(np.float64) * bscale + bzero
+        if blank is not None:
+            values[out == int(blank)] = np.nan
+        return values
+
     def _section(self, key):
         with self._lock:
             if self._file is None:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")
-                    self._file = fits.open(self.path, memmap=MEMMAP, lazy_load_hdus=True)
-            # A section read: only the rows and columns of `key` come from the file.
+                self._open()
+            if self._direct is not None:
+                window = _window_key(key, self.shape)
+                if window is not None:
+                    ys, ye, xs, xe, squeeze = window
+                    data = self._rows(ys, ye, xs, xe)
+                    return data[0, 0] if squeeze else data
+            # Anything else: astropy's section read.
             return np.asarray(self._file[self.hdu].section[key])
 
     def __getitem__(self, key):
@@ -121,13 +163,41 @@ class FitsWindow:
     def release(self) -> None:
         """Close the file; the next read opens it again."""
         with self._lock:
-            if self._file is not None:
-                self._file.close()
-                self._file = None
+            self._close()
 
-    def __del__(self) -> None:
+    def _close(self) -> None:
         if getattr(self, "_file", None) is not None:
             self._file.close()
+            self._file = None
+        if getattr(self, "_fd", None) is not None:
+            os.close(self._fd)
+            self._fd = None
+
+    def __del__(self) -> None:
+        self._close()
+
+
+def _window_key(key, shape):
+    """(ys, ye, xs, xe, single pixel) of a key of two unit-step slices within `shape` or
+    two integers; None for anything else."""
+    if not (isinstance(key, tuple) and len(key) == 2):
+        return None
+    bounds, single = [], True
+    for k, n in zip(key, shape):
+        if isinstance(k, (int, np.integer)):
+            k = int(k) + n if k < 0 else int(k)
+            if not 0 <= k < n:
+                return None
+            bounds += [k, k + 1]
+        elif isinstance(k, slice) and k.step in (None, 1):
+            single = False
+            start, stop, _ = k.indices(n)
+            bounds += [start, max(stop, start)]
+        else:
+            return None
+    if single is False and any(isinstance(k, (int, np.integer)) for k in key):
+        return None  # a row or column: let astropy shape it
+    return (*bounds, single)
 
 
 class MaskUnion:

@@ -12,6 +12,7 @@ fingerprint of the inputs, settings and versions and refuses to resume a differe
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import sys
@@ -153,18 +154,60 @@ def _executor(inputs, bank, todo, workers, threads, client):
     return InProcessExecutor(inputs.build_context(bank)), "in-process"
 
 
-def _execute(executor, todo, done, store, bar):
+#: The logger of the per-tile records: one JSON object per finished tile, as the message
+#: (``lensmc measure --log-file`` writes them one per line).
+tile_log = logging.getLogger("lensmc.tiles")
+
+
+class _TileLog:
+    """Counts a run's results by tile and worker; logs each tile as it completes."""
+
+    def __init__(self, tiles):
+        self.tile_of = {t.task_id: k for k, tile in enumerate(tiles) for t in tile}
+        self.left = [len(tile) for tile in tiles]
+        self.stats = [{"objects": 0, "flagged": 0, "seconds": 0.0, "workers": set()}
+                      for _ in tiles]
+        self.first = [tile[0].task_id if tile else -1 for tile in tiles]
+        self.per_worker = {}
+        self.start = time.perf_counter()
+
+    def add(self, result):
+        worker = getattr(result, "worker", "") or "unknown"
+        seconds = float(getattr(result, "seconds", 0.0))
+        n, t = self.per_worker.get(worker, (0, 0.0))
+        self.per_worker[worker] = (n + len(result.rows), t + seconds)
+        k = self.tile_of.get(result.task_id)
+        if k is None:
+            return
+        stats = self.stats[k]
+        stats["objects"] += len(result.rows)
+        stats["flagged"] += sum(1 for r in result.rows if int(r["FIT_FLAGS"]) != 0)
+        stats["seconds"] += seconds
+        stats["workers"].add(worker)
+        self.left[k] -= 1
+        if self.left[k] == 0 and tile_log.isEnabledFor(logging.INFO):
+            tile_log.info("%s", json.dumps({
+                "event": "tile", "tile": k, "first_task": self.first[k],
+                "objects": stats["objects"], "flagged": stats["flagged"],
+                "measure_seconds": round(stats["seconds"], 4),
+                "elapsed_seconds": round(time.perf_counter() - self.start, 3),
+                "workers": sorted(stats["workers"])}))
+
+
+def _execute(executor, todo, done, store, bar, tiles):
     """Run the tiles `todo`, recording each result in `done` (and the checkpoint) once, as
-    it comes back; returns the number of objects measured."""
+    it comes back, and in `tiles` (a :class:`_TileLog`); returns the number of objects
+    measured."""
     measured = 0
     try:
         for result in executor.run(todo):
-            if result.task_id in done:  # a batch rerun after a lost worker: recorded once
+            if result.task_id in done:  # a tile rerun after a lost worker: recorded once
                 continue
             done[result.task_id] = (result.rows, result.chains)
             if store:
                 store.append(result)
             measured += len(result.rows)
+            tiles.add(result)
             bar.update(result)
     finally:
         bar.close()
@@ -247,7 +290,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     executor, name = _executor(inputs, bank, todo, workers, threads, client)
     start = time.perf_counter()
     bar = Progress(len(cat["id"]), sum(len(rows) for rows, _ in done.values()), progress, name)
-    measured = _execute(executor, todo, done, store, bar)
+    tile_stats = _TileLog(todo)
+    measured = _execute(executor, todo, done, store, bar, tile_stats)
 
     by_id, chains = {}, {}
     for rows, task_chains in done.values():
@@ -255,7 +299,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
             by_id[row["OBJECT_ID"]] = row
         chains.update(task_chains)
     rows = [by_id[int(i)] for i in cat["id"]]
-    summary = summarise(rows, measured, time.perf_counter() - start, name, executor.workers)
+    summary = summarise(rows, measured, time.perf_counter() - start, name, executor.workers,
+                        tile_stats.per_worker)
     log.info("%s", summary)
     if progress:
         print(f"lensmc: {summary}", file=sys.stderr)
