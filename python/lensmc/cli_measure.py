@@ -21,6 +21,14 @@ order; ``--psf`` once for all or once per image; header overrides (``--zero-poin
 ``--gain``, ``--exptime``, ``--bias``, ``--oversampling``) take one value for all or one per
 image. The command exits with status 2 for unusable arguments; objects that cannot be
 measured get a flag in FIT_FLAGS and a row.
+
+An ``--image`` may be a multi-extension file with one image HDU per detector, each with its
+own WCS: its ``--weight``/``--rms``/``--mask``/``--good-mask``/``--segmentation`` files then
+have the same HDU layout (matched by EXTNAME, else by order) and its ``--psf`` holds one PSF
+for all detectors or one per detector. Such exposures need ``--catalog`` (RA/DEC);
+neighbours are masked only through given segmentation maps. Exposures are read by windows,
+never whole, when nothing needs the whole image: a multi-extension image, or a catalogue
+with ``--segmentation`` maps or ``--no-segmentation``.
 """
 
 import sys
@@ -43,8 +51,9 @@ def add_measure_parser(subparsers):
                     "jointly over the exposures, and write a FITS (or HDF5) catalogue.")
     inputs = p.add_argument_group("inputs")
     inputs.add_argument("--image", action="append", required=True, metavar="FITS",
-                        help="exposure (repeat for several); header: GAIN, EXPTIME, "
-                             "ZP/MAGZP/MAGZERO, BIAS, and the WCS")
+                        help="exposure (repeat for several), one image or a multi-extension "
+                             "file of detectors; header: GAIN, EXPTIME, ZP/MAGZP/MAGZERO, "
+                             "BIAS, and the WCS")
     inputs.add_argument("--psf", action="append", required=True, metavar="FITS",
                         help="PSF: an oversampled FITS image (header OVERSAMP, optional "
                              "PSFCX/PSFCY), a FITS PSF grid, a PSFEx .psf or a PIFF file "
@@ -114,9 +123,15 @@ def add_measure_parser(subparsers):
     out.add_argument("--scheduler", metavar="tcp://HOST:PORT",
                      help="run the groups on this running dask.distributed scheduler "
                           "(started with `dask scheduler` and `dask worker`, or dask-jobqueue)")
+    out.add_argument("--tile-size", type=float, metavar="ARCSEC",
+                     help="side of the sky tiles sent to the workers (default 60; results "
+                          "do not depend on it)")
     out.add_argument("--checkpoint", metavar="FILE",
                      help="record finished groups here and resume from it")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
+    out.add_argument("--log-file", metavar="FILE",
+                     help="append one JSON line per finished sky tile (objects, flags, "
+                          "workers, times) and the run summary to FILE")
     p.set_defaults(func=run_measure)
 
 
@@ -219,7 +234,7 @@ def run_measure(args):
         raise InvalidArgumentError(f"measurement settings: {error}") from None
     config = PipelineConfig()
     for option, name in (("r_friend", "r_friend"), ("max_group_size", "max_group_size"),
-                         ("noise", "noise")):
+                         ("noise", "noise"), ("tile_size", "tile_size")):
         if getattr(args, option) is not None:
             setattr(config, name, getattr(args, option))
     config.validate()
@@ -232,8 +247,13 @@ def run_measure(args):
     if args.chains and args.fast:
         raise InvalidArgumentError("--chains: there are no chains with --fast (MAP only)")
 
+    handler = _log_handler(args.log_file) if args.log_file else None
     # Before reading any pixels, so that an unreachable scheduler fails fast.
-    client = _connect(args.scheduler) if args.scheduler else None
+    try:
+        client = _connect(args.scheduler) if args.scheduler else None
+    except BaseException:
+        _close_log(handler)
+        raise
     try:
         return _load_and_measure(args, format, measure_config, config, detection, client,
                                  dict(weights=weights, rms=rms, masks=masks, good=good,
@@ -243,6 +263,49 @@ def run_measure(args):
     finally:
         if client is not None:
             client.close()
+        _close_log(handler)
+
+
+def _log_handler(path):
+    """A handler writing the run's tile records and summary to `path`, one JSON object
+    per line (the records' messages are JSON already; the summary is wrapped)."""
+    import json
+    import logging
+
+    _check_output(path, "--log-file")
+
+    class _JsonLines(logging.Formatter):
+        def format(self, record):
+            message = record.getMessage()
+            if record.name == "lensmc.tiles":
+                return message
+            return json.dumps({"event": "summary", "message": message})
+
+    try:
+        handler = logging.FileHandler(path, encoding="utf-8")
+    except OSError as error:
+        raise InvalidArgumentError(f"--log-file: {path} cannot be written "
+                                   f"({error.strerror})") from None
+    handler.setFormatter(_JsonLines())
+    handler.setLevel(logging.INFO)
+    handler.previous_levels = {}
+    for name in ("lensmc.tiles", "lensmc.pipeline.run"):
+        logger = logging.getLogger(name)
+        handler.previous_levels[name] = logger.level
+        logger.addHandler(handler)
+        logger.setLevel(logging.INFO)
+    return handler
+
+
+def _close_log(handler):
+    import logging
+
+    if handler is None:
+        return
+    for name, level in handler.previous_levels.items():
+        logging.getLogger(name).removeHandler(handler)
+        logging.getLogger(name).setLevel(level)
+    handler.close()
 
 
 def _connect(address):
@@ -262,9 +325,16 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
     from .pipeline.psf_models import load_psf_model
     from .pipeline.detection import detect as sep_detect
     from .pipeline.detection import with_segmentation
+    from .pipeline.detectors import detector_count
 
     n, p = len(args.image), per_image
     start = time.perf_counter()
+    # Read by windows (never whole) unless a whole-image step needs the pixels: SEP
+    # detection, or SEP segmentation of a given catalogue.
+    given_segmentation = all(s is not None for s in p["segmentations"])
+    if any(detector_count(path) > 1 for path in args.image) or (
+            args.catalog and (args.no_segmentation or given_segmentation)):
+        return _measure_detectors(args, format, measure_config, config, client, p, start)
     exposures = [load_exposure(args.image[k], weight=p["weights"][k], rms=p["rms"][k],
                                mask=p["masks"][k], good_mask=p["good"][k],
                                segmentation=p["segmentations"][k], gain=p["gains"][k],
@@ -287,6 +357,37 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
         print(f"lensmc measure: detected {len(catalogue)} objects", file=sys.stderr)
         if args.detections:
             catalogue.write(args.detections, format="fits", overwrite=True)
+    return _measure_and_write(args, format, exposures, psfs, catalogue, measure_config,
+                              config, client, start)
+
+
+def _measure_detectors(args, format, measure_config, config, client, p, start):
+    """The run on inputs read by windows: every detector (image HDU) of every image is an
+    input, its maps and PSFs in the image's layout (a single image is one detector)."""
+    from .pipeline.detectors import open_exposure_file, open_psf_file
+
+    if not args.catalog:
+        raise InvalidArgumentError("--catalog: a multi-extension --image needs a catalogue "
+                                   "(detection runs on single images)")
+    exposures, psfs = [], []
+    for k, path in enumerate(args.image):
+        detectors = open_exposure_file(
+            path, weight=p["weights"][k], rms=p["rms"][k], mask=p["masks"][k],
+            good_mask=p["good"][k], segmentation=p["segmentations"][k], gain=p["gains"][k],
+            exposure_time=p["times"][k], zero_point=p["zero_points"][k], bias=p["biases"][k])
+        j = k if len(args.psf) == len(args.image) else 0
+        psfs += open_psf_file(args.psf[j], len(detectors), oversampling=p["oversampling"][j],
+                              image=str(path))
+        exposures += detectors
+    return _measure_and_write(args, format, exposures, psfs, args.catalog, measure_config,
+                              config, client, start)
+
+
+def _measure_and_write(args, format, exposures, psfs, catalogue, measure_config, config,
+                       client, start):
+    from .pipeline import measure_catalogue, write_catalogue
+
+    n = len(args.image)
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
                                config=config, workers=args.workers,
                                checkpoint=args.checkpoint, progress=not args.no_progress,

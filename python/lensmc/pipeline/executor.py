@@ -14,8 +14,8 @@ numbers. Nothing relies on fork: the local pool starts its workers from a clean 
 - :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
   that Dask is imported only when used).
 
-Tasks are sent in batches of groups in catalogue order (a batch is the natural place for a
-sky tile of groups to become the unit of work). Results come back in completion order;
+Tasks are sent by sky tile (:mod:`.tiles`), one tile per call of :func:`measure_batch`, in
+the order of the tiles' first tasks. Results come back in completion order;
 the run orders the rows by catalogue position, so the output does not depend on the
 executor or the number of workers.
 """
@@ -26,6 +26,9 @@ import concurrent.futures
 import inspect
 import logging
 import multiprocessing
+import os
+import socket
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
@@ -33,6 +36,7 @@ import numpy as np
 
 from ..errors import InvalidArgumentError
 from ..rendering import TemplateBank
+from .fits_windows import release_windows
 from .group_measurement import GroupResult, WorkerContext, measure_group_task
 from .inputs import ExposureInput, PSFInput
 from .tasks import GroupTask
@@ -40,7 +44,7 @@ from .tasks import GroupTask
 if TYPE_CHECKING:  # run.py imports this module
     from .run import PipelineConfig
 
-__all__ = ["RunInputs", "measure_batch", "batches", "InProcessExecutor", "ThreadExecutor",
+__all__ = ["RunInputs", "measure_batch", "InProcessExecutor", "ThreadExecutor",
            "LocalPoolExecutor", "connect"]
 
 log = logging.getLogger(__name__)
@@ -54,6 +58,12 @@ CONNECT_TIMEOUT = 10.0
 #: forkserver).
 START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() \
     else "spawn"
+
+
+def worker_name() -> str:
+    """This process as the run's summary and log name a worker: ``host:pid`` (asked at
+    each call: a forked worker has another pid than the process it came from)."""
+    return f"{socket.gethostname()}:{os.getpid()}"
 
 
 def bank_parameters(bank: TemplateBank) -> Dict[str, float]:
@@ -102,15 +112,23 @@ class RunInputs:
 
 
 def measure_batch(context: WorkerContext, tasks: Sequence[GroupTask]) -> List[GroupResult]:
-    """Measure a batch of tasks, in order; the one task function of every executor."""
-    return [measure_group_task(context, task) for task in tasks]
+    """Measure a tile's tasks, in order; the one task function of every executor.
 
-
-def batches(tasks: Sequence[GroupTask], workers: int, largest: int = 8) -> List[List[GroupTask]]:
-    """Consecutive batches of about a quarter of an even share, 1 to `largest` tasks each:
-    small enough to balance the load, large enough to amortise a round trip."""
-    size = max(1, min(largest, len(tasks) // (4 * max(workers, 1))))
-    return [list(tasks[k:k + size]) for k in range(0, len(tasks), size)]
+    Files read by windows are closed afterwards, so what a worker holds between tiles
+    does not grow with the exposures it has read from."""
+    results = []
+    try:
+        for task in tasks:
+            start = time.perf_counter()
+            result = measure_group_task(context, task)
+            # Who measured the task and for how long, for the run's per-worker rates and
+            # its log (not part of the rows).
+            result.worker = worker_name()
+            result.seconds = time.perf_counter() - start
+            results.append(result)
+        return results
+    finally:
+        release_windows(context.exposures)
 
 
 class InProcessExecutor:
@@ -120,10 +138,10 @@ class InProcessExecutor:
         self.context = context
         self.workers = 1
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as it finishes."""
-        for task in tasks:
-            yield measure_group_task(self.context, task)
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as it finishes, tile after tile."""
+        for tile in tiles:
+            yield from measure_batch(self.context, tile)
 
 
 class ThreadExecutor:
@@ -137,11 +155,10 @@ class ThreadExecutor:
         self.context = context
         self.workers = threads
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as its batch finishes."""
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as its tile finishes."""
         with concurrent.futures.ThreadPoolExecutor(self.workers) as pool:
-            futures = [pool.submit(measure_batch, self.context, batch)
-                       for batch in batches(tasks, self.workers)]
+            futures = [pool.submit(measure_batch, self.context, tile) for tile in tiles]
             try:
                 for future in concurrent.futures.as_completed(futures):
                     yield from future.result()
@@ -188,8 +205,8 @@ class LocalPoolExecutor:
         self.workers = workers
         self.start_method = start_method
 
-    def run(self, tasks: Sequence[GroupTask]) -> Iterator[GroupResult]:
-        """Yield each task's result as its batch finishes."""
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as its tile finishes."""
         context = multiprocessing.get_context(self.start_method)
         if self.start_method == "forkserver":
             # Imported once by the server, not by every worker (only the first server
@@ -198,8 +215,7 @@ class LocalPoolExecutor:
         with concurrent.futures.ProcessPoolExecutor(
                 self.workers, mp_context=context, initializer=_start_pool_worker,
                 initargs=(self.inputs,)) as pool:
-            futures = [pool.submit(_pool_batch, self.inputs.key, batch)
-                       for batch in batches(tasks, self.workers)]
+            futures = [pool.submit(_pool_batch, self.inputs.key, list(tile)) for tile in tiles]
             try:
                 for future in concurrent.futures.as_completed(futures):
                     yield from future.result()

@@ -12,6 +12,7 @@ fingerprint of the inputs, settings and versions and refuses to resume a differe
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import sys
@@ -31,11 +32,13 @@ from .catalogue import build_chain_table, build_table
 from .checkpoint import Checkpoint, fingerprint
 from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
+from .fits_windows import fingerprint_view
 from .inputs import ExposureInput, PSFInput, read_catalogue
 from .psf_models import PSFModel
 from .progress import Progress, summarise
 from .stamp_sizing import STAMP_SIZES
 from .tasks import build_tasks
+from .tiles import build_tiles
 
 __all__ = ["PipelineConfig", "measure_catalogue", "measure_config_to_dict",
            "measure_config_from_dict"]
@@ -64,6 +67,10 @@ class PipelineConfig:
         Side of the 3x3 grid of the local WCS fit, arcsec (paper: 0.3").
     pixel_scale : float or None
         Pixel scale (arcsec) to size the Jacobian grid; None: each exposure's, from its WCS.
+    tile_size : float or None
+        Side of the sky tiles sent to the workers, arcsec (:mod:`.tiles`); None: the whole
+        field is one tile. Decides only how the work is cut, never the rows, so it is
+        left out of the checkpoint's fingerprint.
     """
 
     r_friend: float = 1.0
@@ -73,6 +80,7 @@ class PipelineConfig:
     size_factor: float = 18.0
     jacobian_grid: float = 0.3
     pixel_scale: Optional[float] = None
+    tile_size: Optional[float] = 60.0
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""
@@ -92,6 +100,9 @@ class PipelineConfig:
         if self.pixel_scale is not None and not (np.isfinite(self.pixel_scale)
                                                  and self.pixel_scale > 0):
             raise InvalidArgumentError("pixel_scale: must be positive (or None)")
+        if self.tile_size is not None and not (np.isfinite(self.tile_size)
+                                               and self.tile_size > 0):
+            raise InvalidArgumentError("tile_size: must be positive (or None)")
 
 
 # The schema-driven serialisation, under the names this module has always exported.
@@ -132,7 +143,7 @@ def _check_inputs(exposures, psfs, workers, threads, client):
 
 
 def _executor(inputs, bank, todo, workers, threads, client):
-    """The executor of a run and its name (one task needs no pool)."""
+    """The executor of a run and its name (one tile needs no pool)."""
     if client is not None:
         from .dask_executor import DaskExecutor  # Dask is imported only when used
 
@@ -144,18 +155,60 @@ def _executor(inputs, bank, todo, workers, threads, client):
     return InProcessExecutor(inputs.build_context(bank)), "in-process"
 
 
-def _execute(executor, todo, done, store, bar):
-    """Run `todo`, recording each result in `done` (and the checkpoint) once, as it comes
-    back; returns the number of objects measured."""
+#: The logger of the per-tile records: one JSON object per finished tile, as the message
+#: (``lensmc measure --log-file`` writes them one per line).
+tile_log = logging.getLogger("lensmc.tiles")
+
+
+class _TileLog:
+    """Counts a run's results by tile and worker; logs each tile as it completes."""
+
+    def __init__(self, tiles):
+        self.tile_of = {t.task_id: k for k, tile in enumerate(tiles) for t in tile}
+        self.left = [len(tile) for tile in tiles]
+        self.stats = [{"objects": 0, "flagged": 0, "seconds": 0.0, "workers": set()}
+                      for _ in tiles]
+        self.first = [tile[0].task_id if tile else -1 for tile in tiles]
+        self.per_worker = {}
+        self.start = time.perf_counter()
+
+    def add(self, result):
+        worker = getattr(result, "worker", "") or "unknown"
+        seconds = float(getattr(result, "seconds", 0.0))
+        n, t = self.per_worker.get(worker, (0, 0.0))
+        self.per_worker[worker] = (n + len(result.rows), t + seconds)
+        k = self.tile_of.get(result.task_id)
+        if k is None:
+            return
+        stats = self.stats[k]
+        stats["objects"] += len(result.rows)
+        stats["flagged"] += sum(1 for r in result.rows if int(r["FIT_FLAGS"]) != 0)
+        stats["seconds"] += seconds
+        stats["workers"].add(worker)
+        self.left[k] -= 1
+        if self.left[k] == 0 and tile_log.isEnabledFor(logging.INFO):
+            tile_log.info("%s", json.dumps({
+                "event": "tile", "tile": k, "first_task": self.first[k],
+                "objects": stats["objects"], "flagged": stats["flagged"],
+                "measure_seconds": round(stats["seconds"], 4),
+                "elapsed_seconds": round(time.perf_counter() - self.start, 3),
+                "workers": sorted(stats["workers"])}))
+
+
+def _execute(executor, todo, done, store, bar, tiles):
+    """Run the tiles `todo`, recording each result in `done` (and the checkpoint) once, as
+    it comes back, and in `tiles` (a :class:`_TileLog`); returns the number of objects
+    measured."""
     measured = 0
     try:
         for result in executor.run(todo):
-            if result.task_id in done:  # a batch rerun after a lost worker: recorded once
+            if result.task_id in done:  # a tile rerun after a lost worker: recorded once
                 continue
             done[result.task_id] = (result.rows, result.chains)
             if store:
                 store.append(result)
             measured += len(result.rows)
+            tiles.add(result)
             bar.update(result)
     finally:
         bar.close()
@@ -220,16 +273,17 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     cat = read_catalogue(catalogue, wcs=exposures[0].wcs)
     zero_point = float(np.mean([e.zero_point for e in exposures]))
     tasks = build_tasks(cat, config.r_friend, config.max_group_size)
-    settings = {"pipeline": dict(config.__dict__),
+    # Every setting that can change a row (the tiling cannot: it is left out).
+    settings = {"pipeline": {k: v for k, v in config.__dict__.items() if k != "tile_size"},
                 "measure": measure_config_to_dict(measure_config)}
     bank = bank or TemplateBank()
 
     done, store, key = {}, None, None
     if checkpoint:
-        key = fingerprint(exposures, psfs, cat, settings)
+        key = fingerprint([fingerprint_view(e) for e in exposures], psfs, cat, settings)
         store = Checkpoint(checkpoint, key)
         done = store.resume(t.task_id for t in tasks)
-    todo = [t for t in tasks if t.task_id not in done]
+    todo = build_tiles([t for t in tasks if t.task_id not in done], cat, config.tile_size)
     # The workers' key: the fingerprint when there is one, else any name unique to the run.
     inputs = RunInputs(key=key or uuid.uuid4().hex, exposures=exposures, psfs=psfs,
                        catalogue=cat, config=config, measure_config=settings["measure"],
@@ -237,7 +291,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     executor, name = _executor(inputs, bank, todo, workers, threads, client)
     start = time.perf_counter()
     bar = Progress(len(cat["id"]), sum(len(rows) for rows, _ in done.values()), progress, name)
-    measured = _execute(executor, todo, done, store, bar)
+    tile_stats = _TileLog(todo)
+    measured = _execute(executor, todo, done, store, bar, tile_stats)
 
     by_id, chains = {}, {}
     for rows, task_chains in done.values():
@@ -245,7 +300,8 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
             by_id[row["OBJECT_ID"]] = row
         chains.update(task_chains)
     rows = [by_id[int(i)] for i in cat["id"]]
-    summary = summarise(rows, measured, time.perf_counter() - start, name, executor.workers)
+    summary = summarise(rows, measured, time.perf_counter() - start, name, executor.workers,
+                        tile_stats.per_worker)
     log.info("%s", summary)
     if progress:
         print(f"lensmc: {summary}", file=sys.stderr)
