@@ -21,9 +21,10 @@ import sys
 import time
 from typing import Any, Optional, Sequence
 
-from . import __version__
+from . import __version__, interrupts
 from .cli_measure import add_measure_parser
 from .errors import InvalidArgumentError
+from .output_files import OutputWriteError
 
 __all__ = ["main", "build_parser"]
 
@@ -33,11 +34,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        status: int = args.func(args)
+        with interrupts.handlers():
+            status: int = args.func(args)
         return status
     except InvalidArgumentError as error:
         print(f"lensmc {args.command}: error: {error}", file=sys.stderr)
         return 2
+    except OutputWriteError as error:
+        print(f"lensmc {args.command}: error: {error}", file=sys.stderr)
+        return 1
+    except interrupts.Interrupted as stop:
+        how = ("rerun the same command to resume" if getattr(args, "checkpoint", None)
+               else "nothing was kept (give --checkpoint to make a run resumable)")
+        print(f"lensmc {args.command}: interrupted ({stop}); {how}", file=sys.stderr)
+        return stop.exit_status
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -28,6 +28,7 @@ import time
 from pathlib import Path
 
 from .errors import InvalidArgumentError
+from .output_files import OutputWriteError
 
 __all__ = ["add_measure_parser", "run_measure"]
 
@@ -111,6 +112,8 @@ def add_measure_parser(subparsers):
                           "(started with `dask scheduler` and `dask worker`, or dask-jobqueue)")
     out.add_argument("--checkpoint", metavar="FILE",
                      help="record finished groups here and resume from it")
+    out.add_argument("--overwrite", action="store_true",
+                     help="replace --output (and --detections) if they exist")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run_measure)
 
@@ -139,12 +142,39 @@ def _files_per_image(values, n, option):
     return list(values)
 
 
-def _check_output(path, option):
-    parent = Path(path).resolve().parent
-    if not parent.is_dir():
-        raise InvalidArgumentError(f"{option}: directory {parent} does not exist")
-    if Path(path).is_dir():
-        raise InvalidArgumentError(f"{option}: {path} is a directory")
+def _check_outputs(args):
+    """Refuse, before any work, outputs that are inputs, unwritable or (without
+    --overwrite) existing, and a checkpoint that cannot be a file."""
+    from .output_files import check_output_path, optional_paths
+
+    inputs = (optional_paths("--image", args.image) + optional_paths("--psf", args.psf)
+              + optional_paths("--catalog", [args.catalog])
+              + [pair for option in ("weight", "rms", "mask", "good_mask", "segmentation")
+                 for pair in optional_paths("--" + option.replace("_", "-"),
+                                            getattr(args, option))])
+    if args.checkpoint:
+        _check_checkpoint(args.checkpoint, inputs)
+        inputs.append(("--checkpoint", args.checkpoint))
+    check_output_path(args.output, "--output", inputs, args.overwrite)
+    if args.detections:
+        check_output_path(args.detections, "--detections",
+                          inputs + [("--output", args.output)], args.overwrite)
+
+
+def _check_checkpoint(path, inputs):
+    from .output_files import same_file
+
+    for option, other in inputs:
+        if same_file(path, other):
+            raise InvalidArgumentError(f"--checkpoint: {path} is also the {option} file")
+    target = Path(path)
+    if target.is_dir():
+        raise InvalidArgumentError(f"--checkpoint: {path} is a directory")
+    if not target.absolute().parent.is_dir():
+        raise InvalidArgumentError(f"--checkpoint: directory {target.absolute().parent} "
+                                   f"does not exist")
+    if target.exists() and not target.is_file():
+        raise InvalidArgumentError(f"--checkpoint: {path} is not a regular file")
 
 
 def run_measure(args):
@@ -181,9 +211,7 @@ def run_measure(args):
         except ImportError:
             raise InvalidArgumentError("--output: HDF5 needs the h5py package "
                                        "(pip install h5py)") from None
-    _check_output(args.output, "--output")
-    if args.detections:
-        _check_output(args.detections, "--detections")
+    _check_outputs(args)
     weights = _files_per_image(args.weight, n, "--weight")
     rms = _files_per_image(args.rms, n, "--rms")
     masks = _files_per_image(args.mask, n, "--mask")
@@ -281,14 +309,23 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
             catalogue, exposures = detect_and_segment(exposures, detection)
         print(f"lensmc measure: detected {len(catalogue)} objects", file=sys.stderr)
         if args.detections:
-            catalogue.write(args.detections, format="fits", overwrite=True)
+            from .output_files import atomic_output
+
+            with atomic_output(args.detections) as temporary:
+                catalogue.write(temporary, format="fits", overwrite=True)
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
                                config=config, workers=args.workers,
                                checkpoint=args.checkpoint, progress=not args.no_progress,
                                return_chains=args.chains, client=client,
                                threads=args.threads)
     table, chains = result if args.chains else (result, None)
-    write_catalogue(table, args.output, chains=chains, format=format)
+    try:
+        write_catalogue(table, args.output, chains=chains, format=format)
+    except OutputWriteError as error:
+        kept = (f"the measured rows are kept in {args.checkpoint}: rerun the same command "
+                f"once the fault is fixed" if args.checkpoint else
+                "no --checkpoint was given, so the rows are lost")
+        raise OutputWriteError(error.errno, f"{error.strerror}; {kept}") from None
     flagged = int((table["FIT_FLAGS"] != 0).sum()) if len(table) else 0
     print(f"lensmc measure: {len(table)} objects ({flagged} flagged) on {n} exposure(s) in "
           f"{time.perf_counter() - start:.1f} s", file=sys.stderr)

@@ -27,6 +27,7 @@ from ._arrays import FloatArray, to_array
 from .calibration._inputs import as_components, as_weights
 from .calibration.bias import ShearBias
 from .errors import InvalidArgumentError
+from .output_files import atomic_output
 
 __all__ = [
     "EUCLID_REQUIREMENT",
@@ -57,7 +58,10 @@ def _new_figure(**kwargs: Any) -> Figure:
 
 
 def _save(figure: Figure, path: PathLike, dpi: int = 120) -> Figure:
-    figure.savefig(path, dpi=dpi)
+    # The format from the target's name: the temporary file's suffix is ".part".
+    suffix = os.path.splitext(os.fspath(path))[1].lstrip(".") or None
+    with atomic_output(path) as temporary:
+        figure.savefig(temporary, dpi=dpi, format=suffix)
     return figure
 
 

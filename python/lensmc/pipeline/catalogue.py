@@ -19,6 +19,7 @@ from astropy.table import Table
 
 from .. import __version__, record
 from ..errors import InvalidArgumentError
+from ..output_files import atomic_output
 from ..record import ALL_FLAGS, FLAGS_VERSION, PIPELINE_FLAGS, PIPELINE_FLAGS_VERSION, empty_row
 from ..measure import PARAMETER_NAMES
 
@@ -143,17 +144,21 @@ def write_catalogue(table, path, chains=None, format=None):
         except ImportError:
             raise InvalidArgumentError(f"{path}: HDF5 output needs the h5py package "
                                        f"(pip install h5py)") from None
-        table.write(path, format="hdf5", path="measurements", overwrite=True,
-                    serialize_meta=True)
-        if chains is not None:
-            chains.write(path, format="hdf5", path="chains", append=True, serialize_meta=True)
-        return
-    from astropy.io import fits
+    # Written beside the target and renamed into place: a failed write leaves no file.
+    with atomic_output(path) as temporary:
+        if format == "hdf5":
+            table.write(temporary, format="hdf5", path="measurements", overwrite=True,
+                        serialize_meta=True)
+            if chains is not None:
+                chains.write(temporary, format="hdf5", path="chains", append=True,
+                             serialize_meta=True)
+        else:
+            from astropy.io import fits
 
-    hdus = [fits.PrimaryHDU(), _fits_table(table, "MEASUREMENTS")]
-    if chains is not None:
-        hdus.append(_fits_table(chains, "CHAINS"))
-    fits.HDUList(hdus).writeto(path, overwrite=True)
+            hdus = [fits.PrimaryHDU(), _fits_table(table, "MEASUREMENTS")]
+            if chains is not None:
+                hdus.append(_fits_table(chains, "CHAINS"))
+            fits.HDUList(hdus).writeto(temporary, overwrite=True)
 
 
 def _fits_table(table, name):
@@ -174,11 +179,24 @@ def _fits_table(table, name):
     return hdu
 
 
+#: The first bytes of an HDF5 file (its superblock signature at offset 0).
+_HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+def _is_hdf5(path: str) -> bool:
+    with open(path, "rb") as handle:
+        return handle.read(len(_HDF5_SIGNATURE)) == _HDF5_SIGNATURE
+
+
 def read_catalogue_file(path, chains=False):
-    """Read a catalogue written by :func:`write_catalogue` (and its chains if asked)."""
+    """Read a catalogue written by :func:`write_catalogue` (and its chains if asked).
+
+    The format is told from the file's first bytes, not its name, so an HDF5 catalogue
+    written under a ``.fits`` name (``--format hdf5``) reads back too.
+    """
     path = str(path)
-    if catalogue_format(path) == "hdf5":
-        table = Table.read(path, path="measurements")
-        return (table, Table.read(path, path="chains")) if chains else table
-    table = Table.read(path, hdu="MEASUREMENTS")
-    return (table, Table.read(path, hdu="CHAINS")) if chains else table
+    if _is_hdf5(path):
+        table = Table.read(path, format="hdf5", path="measurements")
+        return (table, Table.read(path, format="hdf5", path="chains")) if chains else table
+    table = Table.read(path, format="fits", hdu="MEASUREMENTS")
+    return (table, Table.read(path, format="fits", hdu="CHAINS")) if chains else table

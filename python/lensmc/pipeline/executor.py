@@ -26,6 +26,7 @@ import concurrent.futures
 import inspect
 import logging
 import multiprocessing
+import signal
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
@@ -156,6 +157,9 @@ _POOL_WORKER: Dict[str, WorkerContext] = {}
 
 
 def _start_pool_worker(inputs: RunInputs) -> None:
+    # Ctrl-C reaches the whole process group: the parent stops the run in order, so a
+    # worker ignores it instead of dying with a traceback of its own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _POOL_WORKER.clear()
     _POOL_WORKER[inputs.key] = inputs.build_context()
 

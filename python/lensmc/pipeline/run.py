@@ -227,7 +227,7 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
     if checkpoint:
         key = fingerprint(exposures, psfs, cat, settings)
         store = Checkpoint(checkpoint, key)
-        done = store.resume(t.task_id for t in tasks)
+        done = store.resume(tasks, cat["id"])
     todo = [t for t in tasks if t.task_id not in done]
     # The workers' key: the fingerprint when there is one, else any name unique to the run.
     inputs = RunInputs(key=key or uuid.uuid4().hex, exposures=exposures, psfs=psfs,

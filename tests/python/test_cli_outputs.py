@@ -1,0 +1,140 @@
+"""Outputs of ``lensmc measure`` that are never lost or clobbered: an output that is an
+input, that cannot be written or that exists without ``--overwrite`` is refused before any
+measurement (exit 2); every file is written beside its target and renamed into place, so a
+failed write leaves no partial file and the checkpoint keeps the measured rows.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from astropy.io import fits
+from astropy.table import Table
+
+from lensmc.cli import main
+from lensmc.output_files import OutputWriteError, atomic_output
+from lensmc.pipeline import read_catalogue_file, write_catalogue
+
+COMMAND = [sys.executable, "-c", "import sys; from lensmc.cli import main; sys.exit(main())"]
+
+
+@pytest.fixture(scope="module")
+def inputs(field):
+    result = field[0]
+    return ["--image", str(result.exposures[0].image), "--psf", str(result.psfs[0]),
+            "--catalog", str(result.truth_path), "--fast", "--no-progress", "--r-friend", "0"]
+
+
+def measure(inputs, *options):
+    return main(["measure", *inputs, *options])
+
+
+def test_output_that_is_an_input_is_refused(field, inputs, tmp_path, capsys):
+    result = field[0]
+    for path in (result.exposures[0].image, result.truth_path, result.psfs[0]):
+        before = path.read_bytes()
+        assert measure(inputs, "--output", str(path), "--overwrite") == 2
+        assert "is also the" in capsys.readouterr().err
+        assert path.read_bytes() == before
+    # Through a symbolic link, and as the checkpoint.
+    link = tmp_path / "link.fits"
+    link.symlink_to(result.exposures[0].image)
+    assert measure(inputs, "--output", str(link), "--overwrite") == 2
+    assert "--image file" in capsys.readouterr().err
+    assert measure(inputs, "--output", str(tmp_path / "o.fits"), "--checkpoint",
+                   str(result.truth_path)) == 2
+    assert "--checkpoint" in capsys.readouterr().err
+    assert measure(inputs, "--output", str(tmp_path / "o.fits"), "--checkpoint",
+                   str(tmp_path / "o.fits")) == 2
+    assert not (tmp_path / "o.fits").exists()
+
+
+def test_output_that_cannot_be_written_is_refused_before_measuring(inputs, tmp_path, capsys):
+    assert measure(inputs, "--output", "/proc/lensmc-test.fits") == 2
+    error = capsys.readouterr().err
+    assert "--output: cannot create files in /proc" in error
+    assert measure(inputs, "--output", str(tmp_path / "missing" / "x.fits")) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert measure(inputs, "--output", str(tmp_path)) == 2
+    assert "is a directory" in capsys.readouterr().err
+
+
+def test_existing_output_needs_overwrite(inputs, tmp_path, capsys):
+    output = tmp_path / "shear.fits"
+    output.write_bytes(b"keep me")
+    assert measure(inputs, "--output", str(output)) == 2
+    assert "exists; give --overwrite" in capsys.readouterr().err
+    assert output.read_bytes() == b"keep me"
+    assert measure(inputs, "--output", str(output), "--overwrite") == 0
+    assert len(read_catalogue_file(output)) == 7
+    assert sorted(os.listdir(tmp_path)) == ["shear.fits"]  # no temporary file left
+
+
+def test_hdf5_catalogue_under_a_fits_name_reads_back(inputs, tmp_path):
+    pytest.importorskip("h5py")
+    output = tmp_path / "shear.fits"
+    assert measure(inputs, "--output", str(output), "--format", "hdf5") == 0
+    assert output.read_bytes()[:8] == b"\x89HDF\r\n\x1a\n"
+    table = read_catalogue_file(output)
+    assert len(table) == 7 and "G1" in table.colnames
+    # And a FITS catalogue under an HDF5 name.
+    other = tmp_path / "shear.h5"
+    write_catalogue(table, other, format="fits")
+    assert fits.getheader(other)["SIMPLE"]
+    np.testing.assert_array_equal(read_catalogue_file(other)["G1"], table["G1"])
+
+
+def test_failed_write_leaves_no_partial_file_and_keeps_the_old_one(tmp_path):
+    target = tmp_path / "out.fits"
+    target.write_bytes(b"old")
+
+    class DiskFull(Exception):
+        pass
+
+    with pytest.raises(DiskFull):
+        with atomic_output(target) as temporary:
+            with open(temporary, "wb") as handle:
+                handle.write(b"half")
+            raise DiskFull()
+    assert target.read_bytes() == b"old"
+    assert os.listdir(tmp_path) == ["out.fits"]
+    # A directory that vanished between the check and the write: a clear OSError.
+    gone = tmp_path / "gone"
+    with pytest.raises(OutputWriteError, match=f"cannot write {gone}"):
+        write_catalogue(Table({"OBJECT_ID": [1]}), gone / "x.fits")
+
+
+def test_file_size_limit_leaves_no_partial_file_and_rerun_loses_nothing(inputs, tmp_path):
+    """``ulimit -f`` makes the catalogue write fail (EFBIG) after every row is measured;
+    the checkpoint, smaller than the limit, keeps them, and a rerun only writes."""
+    reference = tmp_path / "reference.fits"
+    checkpoint = tmp_path / "run.ckpt"
+    assert measure(inputs, "--output", str(reference), "--checkpoint",
+                   str(tmp_path / "reference.ckpt")) == 0
+    sizes = os.path.getsize(tmp_path / "reference.ckpt"), os.path.getsize(reference)
+    assert sizes[0] + 4096 < sizes[1]
+    limit_kib = (sizes[0] + sizes[1]) // 2 // 1024
+    output = tmp_path / "out" / "full.fits"
+    output.parent.mkdir()
+    command = " ".join(f"'{a}'" for a in [*COMMAND, "measure", *inputs, "--output",
+                                           str(output), "--checkpoint", str(checkpoint)])
+    run = subprocess.run(["bash", "-c", f"ulimit -f {limit_kib}; exec {command}"],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 1, run.stderr
+    assert "Traceback" not in run.stderr
+    assert f"cannot write {output}: File too large" in run.stderr
+    assert "measured rows are kept in" in run.stderr
+    assert os.listdir(output.parent) == []  # no partial file, no temporary file
+    assert len(checkpoint.read_text().splitlines()) == 1 + 7
+    # The fault fixed, the same command measures nothing again and writes the catalogue.
+    kept = checkpoint.read_bytes()
+    rerun = subprocess.run([*COMMAND, "measure", *inputs, "--output", str(output),
+                            "--checkpoint", str(checkpoint)],
+                           capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert checkpoint.read_bytes() == kept  # every group came from the checkpoint
+    a, b = read_catalogue_file(reference), read_catalogue_file(output)
+    for name in a.colnames:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
