@@ -55,6 +55,13 @@ sanitize: system-deps
 python-test: install
 	cd tests/python && ../../$(VPY) -m pytest -q
 
+# The fuzz targets of the FITS loaders and the checkpoint reader for FUZZ_SECONDS (the suite
+# runs a short pass of them in test_fuzz_loaders.py).
+FUZZ_SECONDS ?= 600
+.PHONY: fuzz
+fuzz: install
+	cd tests/python && ../../$(VPY) fuzz_loaders.py --seconds $(FUZZ_SECONDS)
+
 .PHONY: typecheck docs stubs
 
 # mypy --strict on python/lensmc; the modules not annotated yet are listed in pyproject.toml.

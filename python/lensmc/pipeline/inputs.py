@@ -35,6 +35,7 @@ from typing import Callable, Optional
 
 import numpy as np
 from astropy.io import fits
+from astropy.io.fits.verify import VerifyError
 from astropy.table import Table
 from astropy.wcs import WCS
 
@@ -397,15 +398,26 @@ def _header_number(header, keys, override, name, default=None):
             raise InvalidArgumentError(f"{name}: expected a number, got {override!r}") from None
     for key in keys:
         if key in header:
-            try:
-                return float(header[key])
-            except (TypeError, ValueError):
-                raise InvalidArgumentError(f"{name}: header key {key} = {header[key]!r} is not "
-                                           f"a number") from None
+            return _card_number(header, key, name)
     if default is not None:
         return default
     raise InvalidArgumentError(f"{name}: none of the header keys {', '.join(keys)} is present; "
                                f"give it explicitly")
+
+
+def _card_number(header, key, name):
+    """A header card's value as a float; a card astropy cannot parse (it raises VerifyError
+    on access) is an InvalidArgumentError too."""
+    try:
+        value = header[key]
+    except VerifyError as error:
+        raise InvalidArgumentError(f"{name}: header key {key} cannot be read "
+                                   f"({' '.join(str(error).split())})") from None
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError(f"{name}: header key {key} = {value!r} is not "
+                                   f"a number") from None
 
 
 def _first_image(path):
@@ -484,7 +496,8 @@ def load_psf(path, oversampling=None):
                                    f"{factor:g}")
     centre = None
     if "PSFCX" in header and "PSFCY" in header:
-        centre = (float(header["PSFCX"]), float(header["PSFCY"]))
+        centre = tuple(_card_number(header, key, f"{path}: PSF centre")
+                       for key in ("PSFCX", "PSFCY"))
     return PSFInput(image=image, oversampling=int(factor), centre=centre, name=str(path))
 
 

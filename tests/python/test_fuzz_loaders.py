@@ -1,0 +1,28 @@
+"""A short run of the fuzz targets (:mod:`fuzz_loaders`) for the FITS loaders and the
+checkpoint reader: mutated corpus files give a valid result or an InvalidArgumentError."""
+
+import pytest
+
+import fuzz_loaders
+
+
+@pytest.mark.parametrize("name, test", fuzz_loaders.property_tests(60),
+                         ids=lambda value: value if isinstance(value, str) else "")
+def test_mutated_input_file_gives_a_result_or_invalid_argument(name, test):
+    test()
+
+
+def test_corpus_files_load(tmp_path):
+    """The unmutated corpus loads: the fuzzing starts from valid files."""
+    for data in fuzz_loaders.corpus("exposure")[:1]:
+        path = tmp_path / "e.fits"
+        path.write_bytes(data)
+        assert fuzz_loaders.load_exposure(path).image.shape == (40, 40)
+    path = tmp_path / "p.fits"
+    path.write_bytes(fuzz_loaders.corpus("psf")[0])
+    assert fuzz_loaders.load_psf(path).oversampling == 3
+    path = tmp_path / "c.ckpt"
+    path.write_bytes(fuzz_loaders.corpus("checkpoint")[0])
+    store = fuzz_loaders.Checkpoint(path, fuzz_loaders.FINGERPRINT)
+    assert sorted(store.resume(fuzz_loaders.TASKS, fuzz_loaders.OBJECT_IDS)) == [0, 1, 2]
+    store.close()
