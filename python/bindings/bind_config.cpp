@@ -95,7 +95,13 @@ F load(py::handle value, const std::string& field) {
     return value.cast<bool>();
   } else if constexpr (std::is_integral_v<F>) {
     if (is_bool(value) || !PyIndex_Check(value.ptr())) reject(field, "must be an integer", value);
-    py::int_ i = py::reinterpret_steal<py::int_>(PyNumber_Index(value.ptr()));
+    // PyIndex_Check is true of every numpy array, but only 0-d integer ones convert.
+    PyObject* index = PyNumber_Index(value.ptr());
+    if (index == nullptr) {
+      PyErr_Clear();
+      reject(field, "must be an integer", value);
+    }
+    py::int_ i = py::reinterpret_steal<py::int_>(index);
     try {
       return i.cast<F>();
     } catch (const py::cast_error&) {
@@ -109,7 +115,13 @@ F load(py::handle value, const std::string& field) {
         !(PyFloat_Check(value.ptr()) || PyIndex_Check(value.ptr()) ||
           PyObject_HasAttrString(value.ptr(), "__float__")))
       reject(field, "must be a number", value);
-    return value.cast<F>();
+    // __float__ exists on arrays of any size, but only converts those of one element.
+    const double real = PyFloat_AsDouble(value.ptr());
+    if (real == -1.0 && PyErr_Occurred()) {
+      PyErr_Clear();
+      reject(field, "must be a number", value);
+    }
+    return static_cast<F>(real);
   } else if constexpr (std::is_same_v<F, Eigen::VectorXd>) {
     const Eigen::MatrixXd column = load_array(value, field, 1);
     return Eigen::Map<const Eigen::VectorXd>(column.data(), column.size());

@@ -13,7 +13,8 @@ from typing import Any, List, Optional, Sequence
 import numpy as np
 
 from . import _core
-from ._arrays import as_image, as_jacobian
+from ._arrays import as_image, as_jacobian, to_array
+from ._scalars import as_integers
 from .errors import InvalidArgumentError
 from .rendering import PSFConvolver, TemplateBank
 
@@ -80,13 +81,17 @@ class Exposure:
                  astrometric_offset=(0.0, 0.0)):
         if not isinstance(convolver, PSFConvolver):
             raise InvalidArgumentError("convolver: expected a lensmc.PSFConvolver")
-        positions = np.atleast_2d(np.asarray(positions, dtype=np.float64))
+        positions = np.atleast_2d(to_array(positions, "positions", np.float64))
         if positions.ndim != 2 or positions.shape[1] != 2 or len(positions) == 0:
             raise InvalidArgumentError("positions: expected an (n_objects, 2) array of (x, y)")
         if not np.all(np.isfinite(positions)):
             raise InvalidArgumentError("positions: must be finite")
         j = as_jacobian(jacobian)
-        du, dv = (float(v) for v in astrometric_offset)
+        offset = to_array(astrometric_offset, "astrometric_offset", np.float64)
+        if offset.shape != (2,) or not np.all(np.isfinite(offset)):
+            raise InvalidArgumentError("astrometric_offset: expected two finite numbers "
+                                       "(du, dv) in arcsec")
+        du, dv = float(offset[0]), float(offset[1])
         self.convolver = convolver
         self._core = _core.ExposureStamp(
             as_image(data, "data"), as_image(weight, "weight"), convolver._core,
@@ -118,10 +123,12 @@ def measure_group(exposures, ids, bank, config=None):
         chain if kept).
     """
     exposures = _checked(exposures, bank)
-    ids = [int(i) for i in ids]
-    if any(i < 0 for i in ids):
-        raise InvalidArgumentError("ids: must be non-negative integers")
+    # The engine's ids are unsigned 64-bit: anything else is refused here, not truncated.
+    ids = as_integers(ids, "ids", minimum=0, maximum=2**64 - 1)
     config = MeasureConfig() if config is None else config
+    if not isinstance(config, MeasureConfig):
+        raise InvalidArgumentError(f"config: expected a lensmc.MeasureConfig, got "
+                                   f"{type(config).__name__}")
     likelihood = _core.Likelihood(bank._core, [e._core for e in exposures], config.prior)
     return _core.measure_group(likelihood, ids, config)
 
@@ -168,7 +175,13 @@ def _checked(exposures, bank):
     """`exposures` as a list, after checking it and `bank`."""
     if not isinstance(bank, TemplateBank):
         raise InvalidArgumentError("bank: expected a lensmc.TemplateBank")
-    exposures = list(exposures)
+    if isinstance(exposures, Exposure):
+        exposures = [exposures]
+    try:
+        exposures = list(exposures)
+    except TypeError:
+        raise InvalidArgumentError("exposures: expected a non-empty sequence of "
+                                   "lensmc.Exposure") from None
     if not exposures or not all(isinstance(e, Exposure) for e in exposures):
         raise InvalidArgumentError("exposures: expected a non-empty sequence of lensmc.Exposure")
     return exposures

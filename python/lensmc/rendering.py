@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from . import _core
 from ._arrays import FloatArray, as_image, as_jacobian, to_array
+from ._scalars import as_integer, as_real
 from .errors import InvalidArgumentError, PSFNormalisationWarning
 
 __all__ = ["TemplateBank", "PSFConvolver", "GalaxyRenderer"]
@@ -130,16 +131,18 @@ class PSFConvolver:
                  bulge_psf: Optional[npt.ArrayLike] = None,
                  bulge_centre: Optional[Tuple[float, float]] = None, pixel_response: bool = True,
                  support_threshold: float = 1e-6, max_centroid_offset: float = 0.5) -> None:
-        if int(oversampling) != oversampling:
-            raise InvalidArgumentError(f"oversampling: must be an integer, got {oversampling}")
-        if int(stamp_size) != stamp_size:
-            raise InvalidArgumentError(f"stamp_size: must be an integer, got {stamp_size}")
+        # Bounds of a C int; the engine checks the usable ranges and names the argument.
+        stamp_size = as_integer(stamp_size, "stamp_size", 1, 2**31 - 1)
+        oversampling = as_integer(oversampling, "oversampling", 1, 2**31 - 1)
+        if not (isinstance(pixel_response, (bool, np.bool_)) or pixel_response in (0, 1)):
+            raise InvalidArgumentError(f"pixel_response: must be True or False, got "
+                                       f"{pixel_response!r}")
         config = _core.ConvolverConfig()
-        config.stamp_size = int(stamp_size)
-        config.oversampling = int(oversampling)
+        config.stamp_size = stamp_size
+        config.oversampling = oversampling
         config.pixel_response = bool(pixel_response)
-        config.support_threshold = float(support_threshold)
-        config.max_centroid_offset = float(max_centroid_offset)
+        config.support_threshold = as_real(support_threshold, "support_threshold")
+        config.max_centroid_offset = as_real(max_centroid_offset, "max_centroid_offset")
         image = as_image(psf, "psf")
         bulge = None if bulge_psf is None else as_image(bulge_psf, "bulge_psf")
         self._core = _core.PSFConvolver(
