@@ -2,7 +2,7 @@
 """Objects per second with 1 and 2 workers, local and through a ``distributed.LocalCluster``,
 on the same input in one run, and the Dask path's overhead per object.
 
-    .venv/bin/python benchmarks/executor_scaling.py [--galaxies 60] [--json out.json]
+    .venv/bin/python benchmarks/executor_scaling.py [--galaxies 400] [--json out.json]
 
 The input is a simulated grid field (one exposure, read by windows from its file) measured
 MAP only in 10" tiles. Cases: in this process (1 worker), a local pool of 2 processes, a
@@ -12,6 +12,9 @@ tiles but not starting the pool or the cluster (started before the clock, as a l
 cluster is). Dask overhead per object = (wall with 1 Dask worker - wall in this process) /
 objects, also as a fraction of the measuring time per object. Goals: 2 workers at least
 1.8x one, Dask overhead below 5 %. On a machine shared with other work the figures move.
+Each worker builds its template bank and PSF convolvers once (a few seconds), which the
+in-process case has already: with few objects that fixed start dominates (40 objects:
+in-process 2.4 s, every other case 5-7 s), so the goals need hundreds of objects.
 """
 
 import argparse
@@ -25,7 +28,7 @@ import numpy as np
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--galaxies", type=int, default=60)
+    parser.add_argument("--galaxies", type=int, default=400)
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
 

@@ -237,6 +237,8 @@ class ExposureInput:
     pixel_scale : float
         Set from the WCS: local pixel scale at the image centre, arcsec/pixel.
 
+    Notes
+    -----
     The maps may also be :class:`~.fits_windows.FitsWindow` objects (all of them, when the
     image is one), read window by window from their files instead of held in memory.
     """
