@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
 from ._arrays import FloatArray, to_array
-from .calibration._inputs import as_components, as_weights
+from .calibration.inputs import as_components, as_weights
 from .calibration.bias import ShearBias
 from .errors import InvalidArgumentError
 from .output_files import atomic_output

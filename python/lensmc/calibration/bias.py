@@ -23,7 +23,7 @@ from astropy.table import Table
 from .._arrays import ComplexArray, FloatArray, to_array
 from ..errors import InvalidArgumentError
 from ..simulation.shear import shear_ellipticity
-from ._inputs import as_components, as_vector, as_weights, require_finite
+from .inputs import as_components, as_vector, as_weights, require_finite
 
 __all__ = [
     "MAGNITUDE_BINS",

@@ -15,7 +15,7 @@ from astropy.coordinates import SkyCoord, search_around_sky
 
 from .._arrays import FloatArray
 from ..errors import InvalidArgumentError
-from ._inputs import as_vector
+from .inputs import as_vector
 
 __all__ = ["MATCH_RADIUS", "CatalogueMatch", "match_catalogues"]
 

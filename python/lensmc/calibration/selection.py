@@ -17,7 +17,7 @@ import numpy.typing as npt
 
 from .._arrays import FloatArray, to_array
 from ..errors import InvalidArgumentError
-from ._inputs import as_vector
+from .inputs import as_vector
 
 __all__ = ["STAR_GALAXY_THRESHOLD", "ROCCurve", "StarGalaxyMetrics", "roc_curve",
            "star_galaxy_metrics"]

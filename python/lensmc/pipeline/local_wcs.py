@@ -10,9 +10,9 @@ position maps, which is ~0 when the position was computed with the same WCS).
 
 import numpy as np
 
-__all__ = ["tangent_plane", "local_jacobian"]
+from ..constants import ARCSEC_PER_RADIAN
 
-ARCSEC_PER_RADIAN = 180.0 / np.pi * 3600.0
+__all__ = ["tangent_plane", "local_jacobian"]
 
 
 def tangent_plane(ra, dec, ra0, dec0):

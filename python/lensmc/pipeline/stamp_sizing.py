@@ -14,14 +14,13 @@ from typing import Collection, Optional, Sequence
 import numpy as np
 import sep
 
+from ..constants import STAMP_SIZES
 from .inputs import ExposureInput, PSFInput
 from .stamps import dilate, window
 
 __all__ = ["STAMP_SIZES", "DISC_RADII", "SIZE_MARGIN", "SIZE_MIN_SNR", "psf_radii",
            "choose_stamp"]
 
-#: Stamp sides the pipeline chooses from (the paper's model sizes, 3.2" to 38.4" at 0.1").
-STAMP_SIZES = (32, 48, 64, 96, 128, 192, 256, 384)
 #: Exponential disc: the radii holding 50% and 90% of the light, in scale lengths.
 DISC_RADII = (1.678, 3.890)
 #: Circularised sizes under-estimate the semi-major scale length of inclined or

@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
+from ..constants import ARCSEC_PER_RADIAN, STAMP_SIZES
 from ..errors import InvalidArgumentError
 
 __all__ = [
@@ -23,11 +24,8 @@ __all__ = [
     "SimulationConfig",
 ]
 
-#: Stamp sides (native pixels) the renderer draws objects on; the template bank's sizes.
-STAMP_SIZES = (32, 48, 64, 96, 128, 192, 256, 384)
 #: A stamp must span this many disc scale lengths (the template bank's requirement).
 STAMP_SPAN_IN_RE = 18.0
-ARCSEC_PER_RADIAN = 206264.80624709636
 
 
 def _require(condition: object, name: str, message: str) -> None:

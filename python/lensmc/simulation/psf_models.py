@@ -36,7 +36,8 @@ from astropy.io import fits
 
 from .._arrays import FloatArray, as_image
 from ..errors import InvalidArgumentError
-from .config import ARCSEC_PER_RADIAN, STAMP_SIZES, PSFConfig
+from ..constants import ARCSEC_PER_RADIAN, STAMP_SIZES
+from .config import PSFConfig
 
 __all__ = ["PSFImage", "diffraction_psf", "load_psf", "adaptive_ellipticity"]
 

@@ -22,7 +22,8 @@ import numpy.typing as npt
 
 from .._arrays import FloatArray
 from ..rendering import GalaxyRenderer, PSFConvolver, TemplateBank
-from .config import STAMP_SIZES, STAMP_SPAN_IN_RE
+from ..constants import STAMP_SIZES
+from .config import STAMP_SPAN_IN_RE
 from .psf_models import PSFImage
 
 __all__ = ["stamp_sizes", "StampRenderer", "LensMCStampRenderer", "paint_exposure"]

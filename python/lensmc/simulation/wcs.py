@@ -21,7 +21,7 @@ from astropy.wcs import WCS
 
 from .._arrays import FloatArray
 
-from .config import ARCSEC_PER_RADIAN
+from ..constants import ARCSEC_PER_RADIAN
 
 __all__ = ["exposure_wcs", "dither_offsets", "tangent_plane", "local_jacobians"]
 
