@@ -138,3 +138,22 @@ def test_file_size_limit_leaves_no_partial_file_and_rerun_loses_nothing(inputs, 
     a, b = read_catalogue_file(reference), read_catalogue_file(output)
     for name in a.colnames:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_checkpoint_path_that_cannot_be_a_file_is_refused(inputs, tmp_path, capsys):
+    output = str(tmp_path / "shear.fits")
+    assert measure(inputs, "--output", output, "--checkpoint",
+                   str(tmp_path / "missing" / "run.ckpt")) == 2
+    assert "--checkpoint: directory" in capsys.readouterr().err
+    assert measure(inputs, "--output", output, "--checkpoint", str(tmp_path)) == 2
+    assert f"--checkpoint: {tmp_path} is a directory" in capsys.readouterr().err
+    assert not os.path.exists(output)
+
+
+def test_checkpoint_path_that_cannot_be_a_file_is_invalid_in_python(field, bank, tmp_path):
+    from lensmc import InvalidArgumentError
+    from pipeline_helpers import measure as run
+
+    for path in (tmp_path, tmp_path / "missing" / "run.ckpt"):
+        with pytest.raises(InvalidArgumentError, match="checkpoint"):
+            run(field, bank, checkpoint=path)

@@ -1,9 +1,12 @@
 """A short run of the fuzz targets (:mod:`fuzz_loaders`) for the FITS loaders and the
 checkpoint reader: mutated corpus files give a valid result or an InvalidArgumentError."""
 
+import time
+
 import pytest
 
 import fuzz_loaders
+from lensmc import InvalidArgumentError
 
 
 @pytest.mark.parametrize("name, test", fuzz_loaders.property_tests(60),
@@ -19,10 +22,18 @@ def test_corpus_files_load(tmp_path):
         path.write_bytes(data)
         assert fuzz_loaders.load_exposure(path).image.shape == (40, 40)
     path = tmp_path / "p.fits"
-    path.write_bytes(fuzz_loaders.corpus("psf")[0])
+    path.write_bytes((fuzz_loaders.CORPUS / "psf_oversampled.fits").read_bytes())
     assert fuzz_loaders.load_psf(path).oversampling == 3
     path = tmp_path / "c.ckpt"
     path.write_bytes(fuzz_loaders.corpus("checkpoint")[0])
     store = fuzz_loaders.Checkpoint(path, fuzz_loaders.FINGERPRINT)
     assert sorted(store.resume(fuzz_loaders.TASKS, fuzz_loaders.OBJECT_IDS)) == [0, 1, 2]
     store.close()
+
+
+def test_huge_axis_count_is_refused_not_looped_over():
+    """The fuzzer's first hang: NAXIS = 10**20 made astropy loop over 10**20 axes."""
+    start = time.monotonic()
+    with pytest.raises(InvalidArgumentError, match="NAXIS"):
+        fuzz_loaders.load_psf(fuzz_loaders.CORPUS / "psf_with_naxis_1e20.fits")
+    assert time.monotonic() - start < 5.0

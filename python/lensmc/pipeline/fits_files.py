@@ -5,6 +5,7 @@ the file and what is wrong (astropy would otherwise fail later with errors such 
 """
 
 import contextlib
+import mmap
 import os
 import stat
 import warnings
@@ -34,6 +35,28 @@ def _one_line(error: BaseException) -> str:
 
 def _label(path, what, context):
     return (f"{what}: {path}" if what else str(path)) + f": {context}"
+
+
+#: The NAXIS card as it starts a header card (the key padded to 8 characters, then "= ").
+_NAXIS_CARD = b"NAXIS   ="
+
+
+def _check_axis_counts(path: PathLike, name: str) -> None:
+    """Refuse a NAXIS card outside the standard's 0-999: astropy loops over that many axes
+    when it reads the header, so a damaged NAXIS = 10**20 would hang the run."""
+    if os.path.getsize(path) == 0:
+        return
+    with open(path, "rb") as handle, mmap.mmap(handle.fileno(), 0,
+                                               access=mmap.ACCESS_READ) as content:
+        at = content.find(_NAXIS_CARD)
+        while at != -1:
+            if at % 80 == 0:  # a card, not bytes of data that happen to match
+                value = content[at + 10:at + 80].split(b"/")[0].strip()
+                if not (value.isdigit() and int(value) <= 999):
+                    raise InvalidArgumentError(
+                        f"{name}corrupt: NAXIS = {value.decode('ascii', 'replace')!r} is "
+                        f"not an axis count (0 to 999)")
+            at = content.find(_NAXIS_CARD, at + 1)
 
 
 def check_input_file(path: PathLike, what: Optional[str] = None, context: str = "") -> Path:
@@ -106,11 +129,20 @@ def open_fits(path: PathLike, what: Optional[str] = None,
     with open(path, "rb") as f:
         compressed = f.read(4).startswith(_COMPRESSED_MAGIC)
     length = None if compressed else os.path.getsize(path)
+    if not compressed:
+        _check_axis_counts(path, name)
+    # astropy leaves the file it opened from a path open when the header cannot be read;
+    # a file object of our own is closed whatever happens (compressed files keep the path,
+    # which astropy needs to pick the decompressor).
+    handle = None if compressed else open(path, "rb")
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            hdus = fits.open(path, memmap=False, lazy_load_hdus=False)
+            hdus = fits.open(path if handle is None else handle, memmap=False,
+                             lazy_load_hdus=False)
     except Exception as error:  # astropy raises OSError, ValueError, VerifyError, ...
+        if handle is not None:
+            handle.close()
         raise InvalidArgumentError(f"{name}not a readable FITS file "
                                    f"({_one_line(error)})") from None
     try:
@@ -132,6 +164,8 @@ def open_fits(path: PathLike, what: Optional[str] = None,
         yield hdus
     finally:
         hdus.close()
+        if handle is not None:
+            handle.close()
 
 
 def _data_end(hdus, index, hdu):

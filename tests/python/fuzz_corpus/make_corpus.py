@@ -48,6 +48,7 @@ def checkpoint(name):
 
 
 if __name__ == "__main__":
+    # psf_with_naxis_1e20.fits is not made here: it is a finding of the fuzzer, kept.
     exposure("exposure_plain.fits")
     exposure("exposure_with_extension.fits", extension=True)
     psf("psf_oversampled.fits")
