@@ -583,11 +583,14 @@ class GridPSFModel(PSFModel):
 
 
 def _kind(path) -> str:
+    from .fits_files import open_fits
+
     try:
         with warnings.catch_warnings():
             # A damaged file opens with a warning and fewer HDUs: it then matches no kind.
             warnings.simplefilter("ignore")
-            with fits.open(path) as hdus:
+            # Every header checked against the file's length: a truncated file is named so.
+            with open_fits(path) as hdus:
                 headers = [h.header for h in hdus]
                 kinds = [(h.is_image, h.data.ndim if h.is_image and h.data is not None else 0)
                          for h in hdus]
