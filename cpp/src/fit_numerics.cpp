@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <vector>
 
 #include "lensmc/parameters.hpp"
 
@@ -29,6 +30,57 @@ double penalised(LogTarget& target, const double* x, int size, int stride, doubl
   return excess > 0.0 ? value - (std::abs(value) + 1.0) * 100.0 * excess : value;
 }
 
+double penalised_gradient(LogTarget& target, const double* x, int size, int stride,
+                          double e_max, Vector& scratch, double* gradient) {
+  scratch = Eigen::Map<const Vector>(x, size);
+  const double limit = e_max * (1.0 - 1e-9);
+  double excess = 0.0;
+  // Per object: the unprojected |e| (0 when inside the disc) and the projected |p|.
+  std::vector<double> norm, projected;
+  norm.assign(size / stride + 1, 0.0);
+  projected.assign(size / stride + 1, 0.0);
+  for (int k = 0; k + stride <= size; k += stride) {
+    const double e = std::hypot(scratch[k + param::e1], scratch[k + param::e2]);
+    if (e >= limit) {
+      excess += e - limit;
+      const double c = limit * (1.0 - 1e-9);
+      scratch[k + param::e1] *= c / e;
+      scratch[k + param::e2] *= c / e;
+      norm[k / stride] = e;
+      projected[k / stride] = c;
+    }
+  }
+  if (!target.in_support(scratch.data())) {
+    for (int i = 0; i < size; ++i) gradient[i] = NAN;
+    return -INFINITY;
+  }
+  const double value = target.log_likelihood_gradient(scratch.data(), gradient);
+  if (!std::isfinite(value) || !std::isfinite(gradient[0])) {
+    for (int i = 0; i < size; ++i) gradient[i] = NAN;
+    return value;
+  }
+  if (excess == 0.0) return value;
+  const double factor = 100.0;
+  const double sign = value >= 0 ? 1.0 : -1.0;
+  const double outer = 1.0 - factor * sign * excess;  // ∂F/∂V
+  for (int i = 0; i < size; ++i) gradient[i] *= outer;
+  for (int k = 0; k + stride <= size; k += stride) {
+    const double e = norm[k / stride];
+    if (e == 0.0) continue;
+    const double c = projected[k / stride];
+    const double e1 = x[k + param::e1], e2 = x[k + param::e2];
+    const double g1 = gradient[k + param::e1], g2 = gradient[k + param::e2];
+    // Jacobian of the projection p = c e/|e| (symmetric), applied to (g1, g2).
+    const double e3 = e * e * e;
+    const double j11 = c * (1.0 / e - e1 * e1 / e3), j22 = c * (1.0 / e - e2 * e2 / e3);
+    const double j12 = -c * e1 * e2 / e3;
+    const double pen = (std::abs(value) + 1.0) * factor;
+    gradient[k + param::e1] = j11 * g1 + j12 * g2 - pen * e1 / e;
+    gradient[k + param::e2] = j12 * g1 + j22 * g2 - pen * e2 / e;
+  }
+  return value - (std::abs(value) + 1.0) * factor * excess;
+}
+
 OptimiserResult optimise(LogTarget& target, const Vector& x, const std::vector<bool>& free,
                          const ParameterBox& box, int stride, double e_max,
                          const OptimiserConfig& config, unsigned long seed) {
@@ -51,7 +103,19 @@ OptimiserResult optimise(LogTarget& target, const Vector& x, const std::vector<b
     for (int j = 0; j < m; ++j) full[index[j]] = y[j];
     return penalised(target, full.data(), static_cast<int>(full.size()), stride, e_max, scratch);
   };
-  OptimiserResult sub = maximise(objective, start, lo, hi, st, config, seed);
+  GradientObjective value_and_gradient;
+  Vector full_gradient(x.size());
+  if (config.gradient_algorithm != GradientAlgorithm::none && target.has_gradient()) {
+    value_and_gradient = [&](const double* y, double* g) {
+      for (int j = 0; j < m; ++j) full[index[j]] = y[j];
+      const double v = penalised_gradient(target, full.data(), static_cast<int>(full.size()),
+                                          stride, e_max, scratch, full_gradient.data());
+      for (int j = 0; j < m; ++j) g[j] = full_gradient[index[j]];
+      return v;
+    };
+  }
+  OptimiserResult sub =
+      maximise(objective, value_and_gradient, start, lo, hi, st, config, seed);
   OptimiserResult result = sub;
   result.x = x;
   for (int j = 0; j < m; ++j) result.x[index[j]] = sub.x[j];

@@ -23,8 +23,20 @@ struct ParameterBox {
 double penalised(LogTarget& target, const double* x, int size, int stride, double e_max,
                  Eigen::VectorXd& scratch);
 
+/// penalised() and its gradient into `gradient` (size entries). Inside the disc it is the
+/// target's gradient. Outside, for an object with |e| = ε ≥ e_lim (e_lim just below e_max),
+/// the value is V(P(x)) - (|V| + 1) 100 Σ(ε - e_lim) with P scaling (e1, e2) onto the disc,
+/// so by the chain rule ∂/∂e_j = (1 - 100 sgn(V) Σ(ε - e_lim)) Σ_i ∂V/∂p_i ∂p_i/∂e_j
+/// - (|V| + 1) 100 e_j/ε, with ∂p_i/∂e_j = c (δ_ij/ε - e_i e_j/ε³), c = |p|. Outside the
+/// support (value -inf) or where the target's gradient is not finite, every entry is NaN,
+/// which makes the gradient optimiser fall back. `scratch` is reused.
+double penalised_gradient(LogTarget& target, const double* x, int size, int stride,
+                          double e_max, Eigen::VectorXd& scratch, double* gradient);
+
 /// Maximise `target` (penalised as above) over the parameters flagged in `free`, the others
-/// held at their values in `x`. The result's x is the full parameter vector.
+/// held at their values in `x`. The result's x is the full parameter vector. When
+/// config.gradient_algorithm is not none and the target has a gradient, the gradient
+/// algorithm runs first (with penalised_gradient), the derivative-free path its fallback.
 OptimiserResult optimise(LogTarget& target, const Eigen::VectorXd& x,
                          const std::vector<bool>& free, const ParameterBox& box, int stride,
                          double e_max, const OptimiserConfig& config, unsigned long seed);

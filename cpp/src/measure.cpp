@@ -52,12 +52,21 @@ std::vector<ObjectMeasurement> measure_group(const Likelihood& likelihood,
   if (!pre.best.ok) {
     for (auto& r : results) {
       r.flags |= kFlagOptimiserFailed;
+      if (pre.gradient_fallback) r.flags |= kFlagGradientFallback;
       r.likelihood_calls = r.optimiser_calls = optimiser_calls;
+      r.gradient_calls = layout.gradient_calls();
     }
     return results;
   }
   detail::Sampling sampling = detail::sample(layout, pre.best, start.box, config, rng);
+  const bool importance_fallback =
+      (sampling.chain.flags & chain_flag::importance_fallback) != 0;
   detail::summarise(layout, std::move(sampling), pre, optimiser_calls, config, results);
+  for (auto& r : results) {
+    r.gradient_calls = layout.gradient_calls();  // optimiser and sampler, via the target
+    if (pre.gradient_fallback) r.flags |= kFlagGradientFallback;
+    if (importance_fallback) r.flags |= kFlagImportanceFallback;
+  }
   return results;
 }
 

@@ -108,16 +108,21 @@ PreOptimum pre_optimise(FitLayout& layout, const StartPoint& start, const Measur
   OptimiserConfig oc = config.optimiser;
   oc.powell_evaluations *= layout.objects();
   oc.simplex_evaluations *= layout.objects();
+  oc.gradient_evaluations *= layout.objects();
   const double e_max = layout.likelihood().prior().e_max;
   const int n = layout.size();
   PreOptimum pre;
   pre.best.x = start.x;
-  if (layout.samples_fluxes())
+  if (layout.samples_fluxes()) {
     pre.best = optimise(layout.target(), start.x, layout.offsets_and_fluxes(), start.box,
                         layout.stride(), e_max, oc, seed);
+    pre.gradient_fallback = pre.best.gradient_fallback;
+  }
   pre.best = optimise(layout.target(), pre.best.x, std::vector<bool>(n, true), start.box,
                       layout.stride(), e_max, oc, seed + 1);
+  pre.gradient_fallback = pre.gradient_fallback || pre.best.gradient_fallback;
   pre.swapped = swap_bulge_mode(layout, start.box, oc, config, seed + 2, pre.best);
+  pre.gradient_fallback = pre.gradient_fallback || pre.best.gradient_fallback;
   return pre;
 }
 
@@ -176,7 +181,18 @@ Sampling sample(FitLayout& layout, const OptimiserResult& best, const ParameterB
     s.covariance = laplace_covariance(layout.target(), best.x, 0.02 * box.step);
     return s;
   }
-  const SamplerConfig sc = proposal_from_optimum(layout.target(), best, box, config);
+  SamplerConfig sc;
+  if (config.sampler.kind == SamplerKind::laplace_importance) {
+    // The importance sampler builds its own Laplace covariance from the gradient (2n calls
+    // instead of proposal_from_optimum's O(n²) values); its Hessian steps are
+    // importance_step_fraction of these scales (by default 0.02 of the box's steps, as
+    // laplace_covariance), which also start the fallback chain when that covariance fails.
+    sc = config.sampler;
+    sc.keep_chain = config.keep_chain;
+    if (sc.initial_scales.size() == 0) sc.initial_scales = 0.1 * box.step;
+  } else {
+    sc = proposal_from_optimum(layout.target(), best, box, config);
+  }
   s.chain = TemperedSampler(sc).run(layout.target(), best.x, rng);
   if (s.chain.ok()) {
     s.estimate = s.chain.mean;

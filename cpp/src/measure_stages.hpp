@@ -43,8 +43,9 @@ class FitLayout {
   bool samples_fluxes() const { return stride_ == param::joint_stride; }
   /// The posterior over the parameter vector.
   LogTarget& target();
-  /// Likelihood calls made through target() so far.
+  /// Likelihood calls made through target() so far: value-only, and value-and-gradient.
   long calls() const { return marginal_.calls + joint_.calls; }
+  long gradient_calls() const { return marginal_.gradient_calls + joint_.gradient_calls; }
 
   /// Box bounds and initial steps; `flux_scale` (one per object) sets the flux steps.
   ParameterBox box(const Eigen::VectorXd& flux_scale) const;
@@ -82,6 +83,8 @@ struct PreOptimum {
   OptimiserResult best;
   /// The bulge-dominated optimum was replaced by the equivalent disc (kFlagBulgeModeSwapped).
   bool swapped = false;
+  /// A gradient optimiser run fell back to the derivative-free path (kFlagGradientFallback).
+  bool gradient_fallback = false;
 };
 
 /// Stage 2: maximise the posterior from the start. Groups first free only offsets and fluxes,

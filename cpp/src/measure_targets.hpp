@@ -32,7 +32,13 @@ class MarginalTarget : public LogTarget {
     ++calls;
     return likelihood_.marginal(shape_at(x), workspace_);
   }
-  long calls = 0;
+  bool has_gradient() const override { return true; }
+  double log_likelihood_gradient(const double* x, double* gradient) override {
+    ++gradient_calls;
+    return likelihood_.marginal_gradient(shape_at(x), workspace_, gradient);
+  }
+  /// Value-only and value-and-gradient calls made so far.
+  long calls = 0, gradient_calls = 0;
 
  private:
   const Likelihood& likelihood_;
@@ -60,17 +66,28 @@ class JointTarget : public LogTarget {
   }
   double log_likelihood(const double* x) override {
     ++calls;
+    unpack(x);
+    return likelihood_.joint(params_.data(), fluxes_.data(), workspace_);
+  }
+  bool has_gradient() const override { return true; }
+  double log_likelihood_gradient(const double* x, double* gradient) override {
+    ++gradient_calls;
+    unpack(x);
+    return likelihood_.joint_gradient(params_.data(), fluxes_.data(), workspace_, gradient);
+  }
+  /// Value-only and value-and-gradient calls made so far.
+  long calls = 0, gradient_calls = 0;
+
+ private:
+  void unpack(const double* x) {
     for (int k = 0; k < likelihood_.objects(); ++k) {
       const double* o = x + param::joint_stride * k;
       params_[k] = shape_at(o);
       fluxes_[2 * k] = o[param::flux_disc];
       fluxes_[2 * k + 1] = o[param::flux_bulge];
     }
-    return likelihood_.joint(params_.data(), fluxes_.data(), workspace_);
   }
-  long calls = 0;
 
- private:
   const Likelihood& likelihood_;
   LikelihoodWorkspace& workspace_;
   std::vector<GalaxyParams> params_;

@@ -10,6 +10,7 @@
 
 #include "lensmc/chain_statistics.hpp"
 #include "lensmc/errors.hpp"
+#include "importance_sampler.hpp"
 
 namespace lensmc {
 
@@ -471,6 +472,7 @@ const char* to_string(SamplerKind kind) {
     case SamplerKind::tempered_metropolis: return "tempered_metropolis";
     case SamplerKind::affine_ensemble: return "affine_ensemble";
     case SamplerKind::parallel_tempering: return "parallel_tempering";
+    case SamplerKind::laplace_importance: return "laplace_importance";
   }
   return "unknown";
 }
@@ -478,14 +480,18 @@ const char* to_string(SamplerKind kind) {
 void SamplerConfig::validate() const {
   using detail::require;
   require(kind == SamplerKind::tempered_metropolis || kind == SamplerKind::affine_ensemble ||
-              kind == SamplerKind::parallel_tempering,
-          "kind", "must be tempered_metropolis, affine_ensemble or parallel_tempering");
+              kind == SamplerKind::parallel_tempering || kind == SamplerKind::laplace_importance,
+          "kind",
+          "must be tempered_metropolis, affine_ensemble, parallel_tempering or "
+          "laplace_importance");
   require(burn_in >= 0, "burn_in", "must be >= 0");
   require(samples >= 2, "samples", "must be >= 2 (a covariance needs two samples)");
   // 10^300 is still a finite double; the schedule would overflow beyond about 308.
   require(std::isfinite(heat) && heat >= 0 && heat <= 300, "heat", "must be in [0, 300]");
   require(cool_steps >= 0, "cool_steps", "must be >= 0");
-  require(kind != SamplerKind::tempered_metropolis || cool_steps <= burn_in, "cool_steps",
+  require((kind != SamplerKind::tempered_metropolis && kind != SamplerKind::laplace_importance) ||
+              cool_steps <= burn_in,
+          "cool_steps",
           "must not exceed burn_in: the kept phase must be at temperature 1");
   require(adapt_every >= 2, "adapt_every", "must be >= 2 (a covariance needs two samples)");
   require(std::isfinite(initial_scale) && initial_scale > 0, "initial_scale",
@@ -509,6 +515,15 @@ void SamplerConfig::validate() const {
               (pt_temperatures - 1) * std::log10(pt_ladder_ratio) <= 300,
           "pt_ladder_ratio", "must be > 1, with the hottest rung at most 1e300");
   require(pt_swap_interval >= 1, "pt_swap_interval", "must be >= 1");
+  require(importance_draws >= 10, "importance_draws", "must be >= 10");
+  require(importance_dof >= 0 && importance_dof <= 1000, "importance_dof",
+          "must be in [0, 1000] (0: Gaussian)");
+  require(std::isfinite(importance_max_khat) && importance_max_khat > 0, "importance_max_khat",
+          "must be finite and positive");
+  require(std::isfinite(importance_min_ess) && importance_min_ess >= 0, "importance_min_ess",
+          "must be finite and >= 0");
+  require(std::isfinite(importance_step_fraction) && importance_step_fraction > 0,
+          "importance_step_fraction", "must be finite and positive");
 }
 
 double SamplerConfig::temperature(int step) const {
@@ -529,6 +544,7 @@ std::string describe_chain_flags(std::uint32_t flags) {
       {chain_flag::likelihood_not_finite, "likelihood_not_finite"},
       {chain_flag::proposal_fallback, "proposal_fallback"},
       {chain_flag::walker_start_fallback, "walker_start_fallback"},
+      {chain_flag::importance_fallback, "importance_fallback"},
   };
   std::string text;
   std::uint32_t known = 0;
@@ -573,6 +589,8 @@ ChainResult TemperedSampler::run(LogTarget& target, const Eigen::VectorXd& start
     return result;
   }
 
+  if (config_.kind == SamplerKind::laplace_importance)
+    return detail::run_laplace_importance(config_, target, start, scales, rng);
   Evaluator evaluate(target, start);
   switch (config_.kind) {
     case SamplerKind::tempered_metropolis:
@@ -584,6 +602,8 @@ ChainResult TemperedSampler::run(LogTarget& target, const Eigen::VectorXd& start
     case SamplerKind::parallel_tempering:
       run_parallel_tempering(config_, evaluate, start, scales, rng, result);
       break;
+    case SamplerKind::laplace_importance:
+      break;  // dispatched above
   }
   return result;
 }

@@ -194,7 +194,8 @@ void bind_config(py::module_& m) {
   py::enum_<SamplerKind>(m, "SamplerKind", "The MCMC algorithm of a SamplerConfig.")
       .value("tempered_metropolis", SamplerKind::tempered_metropolis)
       .value("affine_ensemble", SamplerKind::affine_ensemble)
-      .value("parallel_tempering", SamplerKind::parallel_tempering);
+      .value("parallel_tempering", SamplerKind::parallel_tempering)
+      .value("laplace_importance", SamplerKind::laplace_importance);
   py::enum_<GradientAlgorithm>(m, "GradientAlgorithm",
                                "The gradient algorithm of an OptimiserConfig (none: "
                                "derivative-free).")

@@ -31,7 +31,7 @@ from .errors import InvalidArgumentError
 
 __all__ = ["add_measure_parser", "run_measure"]
 
-_SAMPLERS = ("tempered_metropolis", "affine_ensemble", "parallel_tempering")
+_SAMPLERS = ("tempered_metropolis", "affine_ensemble", "parallel_tempering", "laplace_importance")
 
 
 def add_measure_parser(subparsers):
@@ -87,6 +87,9 @@ def add_measure_parser(subparsers):
     fit.add_argument("--burn-in", type=int, metavar="N", help="MCMC burn-in steps (500)")
     fit.add_argument("--samples", type=int, metavar="N", help="MCMC kept samples (200)")
     fit.add_argument("--sampler", choices=_SAMPLERS, help="MCMC algorithm")
+    fit.add_argument("--gradient-optimiser", choices=("none", "lbfgs", "tnewton", "slsqp"),
+                     help="gradient algorithm of the pre-optimisation (default none: the "
+                          "paper's derivative-free path)")
     fit.add_argument("--r-friend", type=float, metavar="ARCSEC",
                      help="friend-of-friend linking length (default 1)")
     fit.add_argument("--max-group-size", type=int, metavar="N",
@@ -149,7 +152,7 @@ def _check_output(path, option):
 
 def run_measure(args):
     """Run ``lensmc measure`` from parsed arguments; returns the exit status."""
-    from .measure import MeasureConfig, SamplerKind
+    from .measure import GradientAlgorithm, MeasureConfig, SamplerKind
     from .pipeline import DetectionConfig, PipelineConfig
     from .pipeline.catalogue import catalogue_format
     from .pipeline.fits_files import check_input_file
@@ -206,6 +209,9 @@ def run_measure(args):
         measure_config.sampler.samples = args.samples
     if args.sampler is not None:
         measure_config.sampler.kind = SamplerKind.__members__[args.sampler]
+    if args.gradient_optimiser is not None:
+        measure_config.optimiser.gradient_algorithm = \
+            GradientAlgorithm.__members__[args.gradient_optimiser]
     if args.star_size_cut is not None:
         measure_config.star_size_cut = args.star_size_cut
     try:

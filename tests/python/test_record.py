@@ -128,7 +128,7 @@ def test_flag_table_matches_the_public_dicts_and_todays_bits():
                                      "NO_FLUX": 1 << 20}
     assert catalogue.PIPELINE_FLAGS == record.PIPELINE_FLAGS
     assert catalogue.ALL_FLAGS == {**lensmc.MEASUREMENT_FLAGS, **record.PIPELINE_FLAGS}
-    assert (lensmc.FLAGS_VERSION, catalogue.PIPELINE_FLAGS_VERSION) == (1, 2)
+    assert (lensmc.FLAGS_VERSION, catalogue.PIPELINE_FLAGS_VERSION) == (2, 2)
     assert "NO_COVARIANCE" in lensmc.MEASUREMENT_FLAGS
     assert all(f.description for f in record.FLAGS)
 

@@ -25,6 +25,8 @@ enum MeasurementFlag : std::uint32_t {
   kFlagBulgeModeSwapped = 1u << 7, ///< information: the degenerate bulge-only fit was replaced
   kFlagNonFinite = 1u << 8,        ///< a non-finite estimate was replaced by NaN
   kFlagNoCovariance = 1u << 9,     ///< no ellipticity covariance (MAP mode: Laplace failed)
+  kFlagGradientFallback = 1u << 14,   ///< information: the gradient optimiser fell back
+  kFlagImportanceFallback = 1u << 15, ///< information: importance weights failed, MCMC ran
 };
 
 /// Flags set by the catalogue pipeline around the engine (bits 16 and up). Meanings
@@ -38,7 +40,7 @@ enum PipelineFlag : std::uint32_t {
 };
 
 /// Version of the engine's flag definitions (MeasurementFlag).
-inline constexpr int kFlagsVersion = 1;
+inline constexpr int kFlagsVersion = 2;
 /// Version of the pipeline's flag definitions (PipelineFlag).
 inline constexpr int kPipelineFlagsVersion = 2;
 /// The lowest bit a pipeline may use; the engine's flags are all below it.
@@ -79,6 +81,10 @@ inline constexpr FlagSpec kFlagTable[] = {
      "a non-finite estimate was replaced by NaN"},
     {"NO_COVARIANCE", kFlagNoCovariance, FlagOwner::engine,
      "no ellipticity covariance (MAP mode: the Laplace approximation failed)"},
+    {"GRADIENT_FALLBACK", kFlagGradientFallback, FlagOwner::engine,
+     "information: a value or gradient was not finite, the derivative-free optimiser ran"},
+    {"IMPORTANCE_FALLBACK", kFlagImportanceFallback, FlagOwner::engine,
+     "information: the importance weights failed their diagnostic, the tempered MCMC ran"},
     {"OFF_IMAGE", kFlagOffImage, FlagOwner::pipeline,
      "no exposure covers the position (or it is not finite)"},
     {"GROUP_TOO_LARGE", kFlagGroupTooLarge, FlagOwner::pipeline,

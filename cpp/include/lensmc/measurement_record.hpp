@@ -53,6 +53,7 @@ struct ObjectMeasurement {
   double map[kMapSize] = {NAN, NAN, NAN, NAN, NAN, NAN, NAN};
   long likelihood_calls = 0;            ///< for the whole group (optimiser + sampler)
   long optimiser_calls = 0;
+  long gradient_calls = 0;              ///< value-and-gradient evaluations (group), not counted above
   std::uint32_t flags = 0;              ///< MeasurementFlag bits (flags.hpp)
   Eigen::MatrixXd chain;                ///< kept samples of this object's parameters
 };
@@ -229,6 +230,12 @@ inline constexpr RecordField kMeasurementRecord[] = {
                            "likelihood evaluations of the pre-optimisation",
                            [](const ObjectMeasurement& m) -> std::int64_t {
                              return m.optimiser_calls;
+                           }),
+    record_detail::integer("gradient_calls", "", "i8",
+                           "likelihood value-and-gradient evaluations for the group (each "
+                           "costs about 2-3 value-only ones; not in likelihood_calls)",
+                           [](const ObjectMeasurement& m) -> std::int64_t {
+                             return m.gradient_calls;
                            }),
     record_detail::pipeline("NEXP", "i4", "", "exposures with a usable stamp"),
     record_detail::pipeline("STAMP_SIZE", "i4", "pixel", "side of the stamps"),

@@ -54,9 +54,17 @@ enum class SamplerKind : int {
   affine_ensemble = 1,
   /// Metropolis–Hastings chains on a ladder of fixed temperatures with state swaps.
   parallel_tempering = 2,
+  /// Not a chain: the Laplace approximation at the start (the MAP) from finite differences
+  /// of the target's gradient, then importance sampling from a Student-t (or Gaussian)
+  /// proposal with that covariance, Pareto-smoothed weights. When the target has no
+  /// gradient, the covariance fails, or the weights fail their diagnostic (k̂ above
+  /// importance_max_khat or ESS below importance_min_ess), it falls back to
+  /// tempered_metropolis with the same config and sets chain_flag::importance_fallback.
+  laplace_importance = 3,
 };
 
-/// Name of a kind ("tempered_metropolis", "affine_ensemble", "parallel_tempering").
+/// Name of a kind ("tempered_metropolis", "affine_ensemble", "parallel_tempering",
+/// "laplace_importance").
 const char* to_string(SamplerKind kind);
 
 /// Settings of a TemperedSampler. The defaults are the paper's.
@@ -136,8 +144,24 @@ struct SamplerConfig {
   /// likelihood calls, so the default is every sweep).
   int pt_swap_interval = 1;
 
+  // --- laplace_importance ---
+  /// Importance draws from the Laplace proposal (each one likelihood call).
+  int importance_draws = 200;
+  /// Degrees of freedom of the Student-t proposal (heavier tails than the posterior keep the
+  /// weights bounded); 0 means a Gaussian proposal.
+  int importance_dof = 5;
+  /// The draws are rejected (fallback to the MCMC) when the Pareto k̂ of their weights
+  /// exceeds this (0.7: above it the importance estimate's error is unreliable).
+  double importance_max_khat = 0.7;
+  /// ... or when their effective sample size (Σw)² / Σw² is below this.
+  double importance_min_ess = 50.0;
+  /// Finite-difference step of the Hessian (central differences of the gradient), as a
+  /// fraction of each parameter's initial proposal scale (initial_scales or initial_scale).
+  double importance_step_fraction = 0.2;
+
   /// Return the kept chain and its log-likelihoods in the ChainResult (the statistics are
-  /// always computed).
+  /// always computed). For laplace_importance the chain is `samples` draws resampled
+  /// systematically by weight (so its rows are equally weighted).
   bool keep_chain = false;
 
   /// The schema of this struct: calls visit(name, member pointer, docstring) for every
@@ -148,7 +172,8 @@ struct SamplerConfig {
   static void for_each_field(Visitor&& visit) {
     using C = SamplerConfig;
     visit("kind", &C::kind, "The algorithm: tempered_metropolis (the paper's), "
-          "affine_ensemble or parallel_tempering.");
+          "affine_ensemble, parallel_tempering or laplace_importance (Laplace proposal and "
+          "importance weights, the tempered chain its fallback).");
     visit("burn_in", &C::burn_in, "Burn-in steps, discarded.");
     visit("samples", &C::samples, "Kept samples after burn-in, at temperature 1 (at least 2).");
     visit("heat", &C::heat, "Heat factor f_heat of the burn-in temperature "
@@ -182,6 +207,16 @@ struct SamplerConfig {
           "parallel_tempering: ratio of neighbouring temperatures of the geometric ladder.");
     visit("pt_swap_interval", &C::pt_swap_interval,
           "parallel_tempering: attempt swaps of neighbouring rungs every this many sweeps.");
+    visit("importance_draws", &C::importance_draws,
+          "laplace_importance: draws from the Laplace proposal (one likelihood call each).");
+    visit("importance_dof", &C::importance_dof,
+          "laplace_importance: Student-t degrees of freedom of the proposal; 0 is Gaussian.");
+    visit("importance_max_khat", &C::importance_max_khat,
+          "laplace_importance: fall back to the MCMC when the Pareto k-hat exceeds this.");
+    visit("importance_min_ess", &C::importance_min_ess,
+          "laplace_importance: fall back to the MCMC when the weights' ESS is below this.");
+    visit("importance_step_fraction", &C::importance_step_fraction,
+          "laplace_importance: Hessian difference step, fraction of the initial scales.");
     visit("keep_chain", &C::keep_chain,
           "Return the kept chain and its log-likelihoods (statistics are always computed).");
   }
@@ -217,6 +252,9 @@ inline constexpr std::uint32_t proposal_fallback = 1u << 10;
 /// Some ensemble walkers could not be started at a valid point near the start and were
 /// placed at the start itself.
 inline constexpr std::uint32_t walker_start_fallback = 1u << 11;
+/// laplace_importance: the Laplace covariance or the importance weights failed, and the
+/// result is that of tempered_metropolis (informational: the statistics are usable).
+inline constexpr std::uint32_t importance_fallback = 1u << 12;
 
 inline constexpr std::uint32_t failure_mask =
     start_outside_support | start_not_finite | no_finite_likelihood | stuck;
@@ -266,8 +304,15 @@ struct ChainResult {
   std::int64_t invalid_likelihood_calls = 0;
 
   /// The frozen proposal covariance of the kept phase (for parallel tempering the T = 1
-  /// rung's); empty for the ensemble.
+  /// rung's); empty for the ensemble. For laplace_importance the Laplace covariance.
   Eigen::MatrixXd proposal_covariance;
+
+  /// laplace_importance only (NaN otherwise, and after a fallback the values of the
+  /// rejected draws): Pareto k̂ of the importance weights and their ESS (Σw)² / Σw².
+  double importance_khat = std::numeric_limits<double>::quiet_NaN();
+  double importance_ess = std::numeric_limits<double>::quiet_NaN();
+  /// Value-and-gradient calls (laplace_importance's Hessian), not counted in likelihood_calls.
+  std::int64_t gradient_calls = 0;
 };
 
 /// Configure once, then run() per object. Immutable, so one sampler can be shared between
@@ -305,6 +350,10 @@ struct ChainResult {
 /// then ceil(samples / W) sweeps are run and the walkers' states are kept sweep by sweep
 /// (row = sweep × W + walker), truncated to `samples` rows. The autocorrelation time is that
 /// of one walker (stride W in chain_statistics), so ESS = samples / τ counts every walker.
+///
+/// laplace_importance: see SamplerKind. mean and covariance are the weighted (Pareto-smoothed)
+/// moments of the draws; effective_sample_size is importance_ess for every parameter,
+/// autocorrelation_time is draws / ESS, acceptance_rate is ESS / draws.
 ///
 /// parallel_tempering: pt_temperatures adaptive Metropolis chains at the fixed ladder T_k, all
 /// starting at `start`, with initial proposals initial_scale(s) × √T_k. Each re-estimates its
