@@ -83,13 +83,13 @@ def configs() -> dict:
     reference.sampler.adapt_every *= 10
     tempered = lensmc.MeasureConfig()
     importance = lensmc.MeasureConfig()
-    importance.optimiser.gradient_algorithm = lensmc.GradientAlgorithm.slsqp
-    importance.sampler.kind = lensmc.SamplerKind.laplace_importance
+    importance.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
+    importance.sampler.kind = _core.SamplerKind.laplace_importance
     fast = lensmc.MeasureConfig()
     fast.map_only = True
     fast_gradient = lensmc.MeasureConfig()
     fast_gradient.map_only = True
-    fast_gradient.optimiser.gradient_algorithm = lensmc.GradientAlgorithm.slsqp
+    fast_gradient.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
     return {"reference": reference, "tempered": tempered, "importance": importance,
             "map": fast, "map_gradient": fast_gradient}
 
@@ -134,10 +134,10 @@ def main() -> None:
                   f"{np.median(var[0, m] / ref_var[0, m]):.3f} | "
                   f"{np.median(var[1, m] / ref_var[1, m]):.3f} |")
     print("\n| method | s/object (mean) | value calls | gradient calls | "
-          "equivalent calls (median) | ESS/s e1 | ESS/s e2 | fallbacks |")
+          "equivalent calls (median) | ESS/s e1 | ESS/s e2 | gradient / importance fallbacks |")
     print("|---|---|---|---|---|---|---|---|")
-    fallback_bits = (lensmc.MEASUREMENT_FLAGS["GRADIENT_FALLBACK"]
-                     | lensmc.MEASUREMENT_FLAGS["IMPORTANCE_FALLBACK"])
+    gradient_bit = lensmc.MEASUREMENT_FLAGS["GRADIENT_FALLBACK"]
+    importance_bit = lensmc.MEASUREMENT_FLAGS["IMPORTANCE_FALLBACK"]
     for name in rows:
         seconds = column(name, "seconds")
         calls = column(name, "likelihood_calls")
@@ -151,13 +151,22 @@ def main() -> None:
             ess2 = f"{np.median(column(name, 'ess_e2') / seconds):.0f}"
         print(f"| {name} | {seconds.mean() * 1e3:.1f} ms | {np.median(calls):.0f} | "
               f"{np.median(gcalls):.0f} | {np.median(equivalent):.0f} | {ess1} | {ess2} | "
-              f"{int(np.sum((flags & fallback_bits) != 0))} |")
+              f"{int(np.sum((flags & gradient_bit) != 0))} / "
+              f"{int(np.sum((flags & importance_bit) != 0))} |")
     sigma = np.sqrt(ref_var)
     for a, b in (("map", "map_gradient"), ("tempered", "importance")):
         d = np.stack([column(b, "e1_map") - column(a, "e1_map"),
                       column(b, "e2_map") - column(a, "e2_map")]) / sigma
         print(f"\nMAP {b} vs {a}: |dMAP|/sigma max {np.abs(d).max():.4f}, "
               f"median {np.median(np.abs(d)):.5f}, over 0.1: {int(np.sum(np.abs(d).max(0) > 0.1))}")
+    # In MAP mode the estimate is the MAP, so chi2 there is -2 ln L at each optimiser's end.
+    dchi2 = column("map_gradient", "chi2") - column("map", "chi2")
+    d = np.stack([column("map_gradient", "e1_map") - column("map", "e1_map"),
+                  column("map_gradient", "e2_map") - column("map", "e2_map")]) / sigma
+    far = np.abs(d).max(0) > 0.1
+    print(f"MAP-only runs: chi2(gradient) - chi2(derivative-free): median {np.median(dchi2):.4f}, "
+          f"min {dchi2.min():.4f}, max {dchi2.max():.4f}; where they differ by > 0.1 sigma: "
+          f"{np.round(dchi2[far], 4).tolist()} (negative: the gradient MAP is the better one)")
 
 
 if __name__ == "__main__":
