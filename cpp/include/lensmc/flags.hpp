@@ -29,6 +29,8 @@ enum MeasurementFlag : std::uint32_t {
   kFlagFluxExtrapolated = 1u << 11,  ///< model flux > max_flux_extrapolation × its usable part
   kFlagNoiseMismatch = 1u << 12,   ///< χ²/dof of object and background both off by noise_ratio
   kFlagLowSnr = 1u << 13,          ///< SNR below MeasureConfig::min_snr: no significant source
+  kFlagGradientFallback = 1u << 14,   ///< information: the gradient optimiser fell back
+  kFlagImportanceFallback = 1u << 15, ///< information: importance weights failed, MCMC ran
 };
 
 /// Flags set by the catalogue pipeline around the engine (bits 16 and up). Meanings
@@ -43,8 +45,8 @@ enum PipelineFlag : std::uint32_t {
 };
 
 /// Version of the engine's flag definitions (MeasurementFlag). 2: MASKED_CORE,
-/// FLUX_EXTRAPOLATED, NOISE_MISMATCH, LOW_SNR.
-inline constexpr int kFlagsVersion = 2;
+/// FLUX_EXTRAPOLATED, NOISE_MISMATCH, LOW_SNR. 3: GRADIENT_FALLBACK, IMPORTANCE_FALLBACK.
+inline constexpr int kFlagsVersion = 3;
 /// Version of the pipeline's flag definitions (PipelineFlag).
 /// 3: PSF_INVALID. 4: OFF_IMAGE is decided per object, not by its group's centre.
 inline constexpr int kPipelineFlagsVersion = 4;
@@ -94,6 +96,10 @@ inline constexpr FlagSpec kFlagTable[] = {
      "chi^2/dof of object and background both beyond max_noise_ratio (or 1/it): weight 0"},
     {"LOW_SNR", kFlagLowSnr, FlagOwner::engine,
      "SNR below min_snr: no significant source, SHEAR_WEIGHT 0"},
+    {"GRADIENT_FALLBACK", kFlagGradientFallback, FlagOwner::engine,
+     "information: a value or gradient was not finite, the derivative-free optimiser ran"},
+    {"IMPORTANCE_FALLBACK", kFlagImportanceFallback, FlagOwner::engine,
+     "information: the importance weights failed their diagnostic, the tempered MCMC ran"},
     {"OFF_IMAGE", kFlagOffImage, FlagOwner::pipeline,
      "no exposure covers the object's own position (or it is not finite)"},
     {"GROUP_TOO_LARGE", kFlagGroupTooLarge, FlagOwner::pipeline,
