@@ -28,29 +28,11 @@ namespace {
 constexpr int kStamp = 32;
 constexpr double kPixel = 0.1;
 
-std::shared_ptr<const lensmc::TemplateBank> bank() {
-  static const auto b = std::make_shared<const lensmc::TemplateBank>();
-  return b;
-}
+std::shared_ptr<const lensmc::TemplateBank> bank() { return lensmc::testing::shared_bank(); }
 
-/// A round Gaussian PSF of σ = 0.08" on the ×3 grid.
+/// A round Gaussian PSF of σ = 0.08" on the ×3 grid, built once.
 std::shared_ptr<const lensmc::PSFConvolver> convolver() {
-  static const std::shared_ptr<const lensmc::PSFConvolver> c = [] {
-    const int size = 45;
-    const double centre = (size - 1) / 2, step = kPixel / 3, sigma = 0.08;
-    std::vector<double> psf(size * size);
-    double sum = 0;
-    for (int i = 0; i < size; ++i)
-      for (int j = 0; j < size; ++j) {
-        const double r2 = (std::pow(i - centre, 2) + std::pow(j - centre, 2)) * step * step;
-        sum += psf[i * size + j] = std::exp(-0.5 * r2 / (sigma * sigma));
-      }
-    for (double& v : psf) v /= sum;
-    lensmc::ConvolverConfig config;
-    config.stamp_size = kStamp;
-    return std::make_shared<const lensmc::PSFConvolver>(lensmc::PSFImage{psf.data(), size, size},
-                                                        config);
-  }();
+  static const auto c = lensmc::testing::round_gaussian_convolver(kStamp, kPixel);
   return c;
 }
 
