@@ -22,6 +22,15 @@ std::vector<double> copy_stamp(const Image& image, int n, const char* name) {
   return std::vector<double>(image.data(), image.data() + image.size());
 }
 
+/// The per-object arguments of the group methods: one GalaxyParams and two fluxes each.
+void require_group_arguments(const Likelihood& l, const std::vector<GalaxyParams>& params,
+                             const std::vector<double>& fluxes) {
+  if (static_cast<int>(params.size()) != l.objects())
+    throw InvalidArgument("params: need one entry per object");
+  if (static_cast<int>(fluxes.size()) != 2 * l.objects())
+    throw InvalidArgument("fluxes: need (disc, bulge) per object");
+}
+
 }  // namespace
 
 void bind_likelihood(py::module_& m) {
@@ -75,10 +84,7 @@ void bind_likelihood(py::module_& m) {
           "joint",
           [](const Likelihood& l, const std::vector<GalaxyParams>& params,
              const std::vector<double>& fluxes) {
-            if (static_cast<int>(params.size()) != l.objects())
-              throw InvalidArgument("params: need one entry per object");
-            if (static_cast<int>(fluxes.size()) != 2 * l.objects())
-              throw InvalidArgument("fluxes: need (disc, bulge) per object");
+            require_group_arguments(l, params, fluxes);
             LikelihoodWorkspace ws(l);
             return l.joint(params.data(), fluxes.data(), ws);
           },
@@ -87,10 +93,7 @@ void bind_likelihood(py::module_& m) {
           "model",
           [](const Likelihood& l, const std::vector<GalaxyParams>& params,
              const std::vector<double>& fluxes, int exposure) {
-            if (static_cast<int>(params.size()) != l.objects())
-              throw InvalidArgument("params: need one entry per object");
-            if (static_cast<int>(fluxes.size()) != 2 * l.objects())
-              throw InvalidArgument("fluxes: need (disc, bulge) per object");
+            require_group_arguments(l, params, fluxes);
             if (exposure < 0 || exposure >= l.exposures())
               throw InvalidArgument("exposure: must be in [0, " +
                                     std::to_string(l.exposures()) + ")");
@@ -118,10 +121,7 @@ void bind_likelihood(py::module_& m) {
           "joint_gradient",
           [](const Likelihood& l, const std::vector<GalaxyParams>& params,
              const std::vector<double>& fluxes) {
-            if (static_cast<int>(params.size()) != l.objects())
-              throw InvalidArgument("params: need one entry per object");
-            if (static_cast<int>(fluxes.size()) != 2 * l.objects())
-              throw InvalidArgument("fluxes: need (disc, bulge) per object");
+            require_group_arguments(l, params, fluxes);
             LikelihoodWorkspace ws(l);
             py::array_t<double> gradient({l.objects(), Likelihood::kJointParameters});
             const double value =
