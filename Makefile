@@ -55,7 +55,7 @@ sanitize: system-deps
 python-test: install
 	cd tests/python && ../../$(VPY) -m pytest -q
 
-# The fuzz targets of the FITS loaders and the checkpoint reader for FUZZ_SECONDS (the suite
+# The fuzz targets of the FITS loaders and the run directory readers for FUZZ_SECONDS (the suite
 # runs a short pass of them in test_fuzz_loaders.py).
 FUZZ_SECONDS ?= 600
 .PHONY: fuzz

@@ -44,8 +44,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"lensmc {args.command}: error: {error}", file=sys.stderr)
         return 1
     except interrupts.Interrupted as stop:
-        how = ("rerun the same command to resume" if getattr(args, "checkpoint", None)
-               else "nothing was kept (give --checkpoint to make a run resumable)")
+        how = ("rerun the same command to resume" if getattr(args, "run_dir", None)
+               else "nothing was kept (give --run-dir to make a run resumable)")
         print(f"lensmc {args.command}: interrupted ({stop}); {how}", file=sys.stderr)
         return stop.exit_status
 

@@ -8,7 +8,7 @@ Examples
         --output shear.fits --workers 2 --seed 1
     lensmc measure --image E1.fits --psf P.fits --catalog det.fits --fast --output shear.h5
     lensmc measure --image E1.fits --psf P.fits --output shear.fits --chains \\
-        --checkpoint shear.ckpt        # run again with the same arguments to resume
+        --run-dir shear.run            # run again with the same arguments to resume
     lensmc measure --image E1.fits --psf P.fits --output shear.fits \\
         --scheduler tcp://scheduler-host:8786   # on a running Dask cluster
 
@@ -31,6 +31,7 @@ never whole, when nothing needs the whole image: a multi-extension image, or a c
 with ``--segmentation`` maps or ``--no-segmentation``.
 """
 
+import argparse
 import sys
 import time
 from pathlib import Path
@@ -130,8 +131,11 @@ def add_measure_parser(subparsers):
     out.add_argument("--tile-size", type=float, metavar="ARCSEC",
                      help="side of the sky tiles sent to the workers (default 60; results "
                           "do not depend on it)")
-    out.add_argument("--checkpoint", metavar="FILE",
-                     help="record finished groups here and resume from it")
+    out.add_argument("--run-dir", metavar="DIR",
+                     help="write each finished sky tile to this directory (a file per tile "
+                          "and a manifest) and resume from it: the same command run again "
+                          "skips the finished tiles")
+    out.add_argument("--checkpoint", metavar="FILE", help=argparse.SUPPRESS)
     out.add_argument("--overwrite", action="store_true",
                      help="replace --output (and --detections) if they exist")
     out.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -167,7 +171,7 @@ def _files_per_image(values, n, option):
 
 def _check_outputs(args):
     """Refuse, before any work, outputs that are inputs, unwritable or (without
-    --overwrite) existing, and a checkpoint that cannot be a file."""
+    --overwrite) existing, and a run directory that cannot be one."""
     from .output_files import check_output_path, optional_paths
 
     inputs = (optional_paths("--image", args.image) + optional_paths("--psf", args.psf)
@@ -176,28 +180,30 @@ def _check_outputs(args):
                  for pair in optional_paths("--" + option.replace("_", "-"),
                                             getattr(args, option))])
     if args.checkpoint:
-        _check_checkpoint(args.checkpoint, inputs)
-        inputs.append(("--checkpoint", args.checkpoint))
+        raise InvalidArgumentError("--checkpoint: replaced by --run-dir DIR (a directory with "
+                                   "a file per finished sky tile and a manifest); a "
+                                   "checkpoint file of an older lensmc cannot be resumed")
+    if args.run_dir:
+        _check_run_dir(args.run_dir, inputs + [("--output", args.output),
+                                               ("--detections", args.detections)])
     check_output_path(args.output, "--output", inputs, args.overwrite)
     if args.detections:
         check_output_path(args.detections, "--detections",
                           inputs + [("--output", args.output)], args.overwrite)
 
 
-def _check_checkpoint(path, inputs):
+def _check_run_dir(path, inputs):
     from .output_files import same_file
 
     for option, other in inputs:
-        if same_file(path, other):
-            raise InvalidArgumentError(f"--checkpoint: {path} is also the {option} file")
+        if other is not None and same_file(path, other):
+            raise InvalidArgumentError(f"--run-dir: {path} is also the {option} file")
     target = Path(path)
-    if target.is_dir():
-        raise InvalidArgumentError(f"--checkpoint: {path} is a directory")
+    if target.exists() and not target.is_dir():
+        raise InvalidArgumentError(f"--run-dir: {path} is not a directory")
     if not target.absolute().parent.is_dir():
-        raise InvalidArgumentError(f"--checkpoint: directory {target.absolute().parent} "
+        raise InvalidArgumentError(f"--run-dir: directory {target.absolute().parent} "
                                    f"does not exist")
-    if target.exists() and not target.is_file():
-        raise InvalidArgumentError(f"--checkpoint: {path} is not a regular file")
 
 
 def run_measure(args):
@@ -430,16 +436,16 @@ def _measure_and_write(args, format, exposures, psfs, catalogue, measure_config,
     n = len(args.image)
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
                                config=config, workers=args.workers,
-                               checkpoint=args.checkpoint, progress=not args.no_progress,
+                               run_dir=args.run_dir, progress=not args.no_progress,
                                return_chains=args.chains, client=client,
                                threads=args.threads)
     table, chains = result if args.chains else (result, None)
     try:
         write_catalogue(table, args.output, chains=chains, format=format)
     except OutputWriteError as error:
-        kept = (f"the measured rows are kept in {args.checkpoint}: rerun the same command "
-                f"once the fault is fixed" if args.checkpoint else
-                "no --checkpoint was given, so the rows are lost")
+        kept = (f"the measured rows are kept in {args.run_dir}: rerun the same command "
+                f"once the fault is fixed" if args.run_dir else
+                "no --run-dir was given, so the rows are lost")
         raise OutputWriteError(error.errno, f"{error.strerror}; {kept}") from None
     flagged = int((table["FIT_FLAGS"] != 0).sum()) if len(table) else 0
     print(f"lensmc measure: {len(table)} objects ({flagged} flagged) on {n} exposure(s) in "

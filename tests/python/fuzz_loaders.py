@@ -1,4 +1,5 @@
-"""Fuzz targets for the FITS loaders (exposure, PSF) and the checkpoint reader.
+"""Fuzz targets for the FITS loaders (exposure, PSF) and the run directory's readers (a tile
+file, the manifest).
 
 Each target takes the bytes of a file, starting from the small corpus in ``fuzz_corpus/``
 and mutated by hypothesis (bytes flipped, inserted, deleted, the file cut short, header
@@ -14,6 +15,7 @@ as a script) runs them for as long as asked::
 import argparse
 import logging
 import os
+import shutil
 import sys
 import tempfile
 import time
@@ -26,18 +28,19 @@ from hypothesis import strategies as st
 
 from lensmc import InvalidArgumentError
 from lensmc.pipeline import ExposureInput, PSFInput, load_exposure, load_psf
-from lensmc.pipeline.checkpoint import Checkpoint, check_line
+from lensmc.pipeline.checkpoint import MANIFEST, RunDirectory, check_line, tile_file_name
 from lensmc.pipeline.tasks import GroupTask
 
 CORPUS = Path(__file__).parent / "fuzz_corpus"
-#: The checkpoint corpus's fingerprint and run: three tasks, the second a pair.
+#: The run of the tile corpus: its fingerprint, and one tile of three tasks, the second a
+#: pair (as in fuzz_corpus/make_corpus.py).
 FINGERPRINT = "0" * 64
 TASKS = [GroupTask(0, 0, 1, (0,)), GroupTask(1, 1, 2, (1, 2)), GroupTask(2, 2, 1, (3,))]
 OBJECT_IDS = [10, 11, 12, 13]
 #: Cases tried, by target (for the long run's report).
-CASES = {"exposure": 0, "psf": 0, "checkpoint": 0}
+CASES = {"exposure": 0, "psf": 0, "tile": 0, "manifest": 0}
 #: Of which gave a valid result (not an InvalidArgumentError).
-VALID = {"exposure": 0, "psf": 0, "checkpoint": 0}
+VALID = {"exposure": 0, "psf": 0, "tile": 0, "manifest": 0}
 
 
 def corpus(prefix):
@@ -114,39 +117,70 @@ def psf_target(data):
         os.unlink(path)
 
 
-def checkpoint_target(data):
-    """Resume from `data`: only lines that pass the record check come back, or
-    InvalidArgumentError (not a checkpoint of this run)."""
-    CASES["checkpoint"] += 1
-    path = _write(data, ".ckpt")
-    store = Checkpoint(path, FINGERPRINT)
+def _run_directory(manifest, tile):
+    """A temporary run directory holding `manifest` and `tile` (bytes) as its files."""
+    directory = tempfile.mkdtemp(prefix="lensmc-fuzz-")
+    Path(directory, MANIFEST).write_bytes(manifest)
+    Path(directory, tile_file_name(0)).write_bytes(tile)
+    return directory
+
+
+def _resume(directory):
+    """The finished tasks of the run directory (every one checked against the record table),
+    and proof that a second open of what is left reads the same."""
+    store = RunDirectory(directory, FINGERPRINT, None)
     try:
-        done = store.resume(TASKS, OBJECT_IDS)
-        for task_id, (rows, chains) in done.items():
-            task = TASKS[task_id]
-            record = {"rows": rows, "chains": {str(k): v.tolist() for k, v in chains.items()}}
-            assert check_line(record, task, [OBJECT_IDS[m] for m in task.members]) is None
-        # The file left behind reads back to the same groups, without complaint.
+        done = store.open([TASKS], OBJECT_IDS)
+    finally:
         store.close()
-        again = Checkpoint(path, FINGERPRINT)
-        assert sorted(again.resume(TASKS, OBJECT_IDS)) == sorted(done)
+    assert sorted(done) in ([], [0, 1, 2])  # a tile is whole or measured again
+    for task_id, (rows, chains) in done.items():
+        task = TASKS[task_id]
+        record = {"rows": rows, "chains": {str(k): v.tolist() for k, v in chains.items()}}
+        assert check_line(record, task, [OBJECT_IDS[m] for m in task.members]) is None
+    again = RunDirectory(directory, FINGERPRINT, None)
+    try:
+        assert sorted(again.open([TASKS], OBJECT_IDS)) == sorted(done)
+    finally:
         again.close()
-        VALID["checkpoint"] += 1
+    return done
+
+
+def tile_target(data):
+    """Resume from a tile file of bytes `data`: the whole tile if it passes the record check,
+    or nothing (the tile is measured again); never an exception."""
+    CASES["tile"] += 1
+    directory = _run_directory(corpus("manifest")[0], data)
+    try:
+        _resume(directory)
+        VALID["tile"] += 1
+    finally:
+        shutil.rmtree(directory)
+
+
+def manifest_target(data):
+    """Resume with a manifest of bytes `data`: the valid tile is read, or InvalidArgumentError
+    (not the manifest of this run)."""
+    CASES["manifest"] += 1
+    directory = _run_directory(data, corpus("tile")[0])
+    try:
+        assert sorted(_resume(directory)) == [0, 1, 2]
+        VALID["manifest"] += 1
     except InvalidArgumentError:
         pass
     finally:
-        store.close()
-        os.unlink(path)
+        shutil.rmtree(directory)
 
 
 def property_tests(examples, seed=None):
-    """The three targets as hypothesis tests of `examples` cases each."""
+    """The four targets as hypothesis tests of `examples` cases each."""
     options = dict(max_examples=examples, deadline=None, database=None,
                    suppress_health_check=list(HealthCheck), derandomize=seed is None)
     tests = []
     for name, target, prefix in (("exposure", exposure_target, "exposure"),
                                  ("psf", psf_target, "psf"),
-                                 ("checkpoint", checkpoint_target, "checkpoint")):
+                                 ("tile", tile_target, "tile"),
+                                 ("manifest", manifest_target, "manifest")):
         test = settings(**options)(given(data=mutated(corpus(prefix)))(target))
         if seed is not None:
             from hypothesis import seed as with_seed
@@ -162,7 +196,7 @@ def main(argv=None):
     parser.add_argument("--batch", type=int, default=500, help="cases per target and round")
     args = parser.parse_args(argv)
     np.seterr(all="ignore")
-    # Every mutated checkpoint line would be reported: the outcomes are what is checked.
+    # Every mutated tile file would be reported: the outcomes are what is checked.
     logging.getLogger("lensmc.pipeline.checkpoint").setLevel(logging.ERROR)
     start, round_ = time.monotonic(), 0
     while time.monotonic() - start < args.seconds:

@@ -49,12 +49,20 @@ def grid_config(galaxies=6, stars=1, exposures=2, exposure_time=565.0, magnitude
     return config
 
 
-def measure(field, bank, catalogue=None, exposures=None, psfs=None, config=None, **kwargs):
+def measure(field, bank, catalogue=None, exposures=None, psfs=None, config=None,
+            pipeline=None, **kwargs):
+    """measure_catalogue on `field` (`config`: the MeasureConfig, `pipeline`: the
+    PipelineConfig)."""
     _, default_exposures, default_psfs, default_catalogue = field
     return measure_catalogue(exposures or default_exposures, psfs or default_psfs,
                              default_catalogue if catalogue is None else catalogue,
-                             measure_config=config or fast(), bank=bank, progress=False,
-                             **kwargs)
+                             measure_config=config or fast(), config=pipeline, bank=bank,
+                             progress=False, **kwargs)
+
+
+def tile_files(directory):
+    """The tile files of a run directory, in tile order."""
+    return sorted(directory.glob("tile-*.jsonl"))
 
 
 def assert_no_unflagged_nan(table):

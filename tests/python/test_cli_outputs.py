@@ -1,7 +1,7 @@
 """Outputs of ``lensmc measure`` that are never lost or clobbered: an output that is an
 input, that cannot be written or that exists without ``--overwrite`` is refused before any
 measurement (exit 2); every file is written beside its target and renamed into place, so a
-failed write leaves no partial file and the checkpoint keeps the measured rows.
+failed write leaves no partial file and the run directory keeps the measured rows.
 """
 
 import os
@@ -38,16 +38,17 @@ def test_output_that_is_an_input_is_refused(field, inputs, tmp_path, capsys):
         assert measure(inputs, "--output", str(path), "--overwrite") == 2
         assert "is also the" in capsys.readouterr().err
         assert path.read_bytes() == before
-    # Through a symbolic link, and as the checkpoint.
+    # Through a symbolic link, and as the run directory.
     link = tmp_path / "link.fits"
     link.symlink_to(result.exposures[0].image)
     assert measure(inputs, "--output", str(link), "--overwrite") == 2
     assert "--image file" in capsys.readouterr().err
-    assert measure(inputs, "--output", str(tmp_path / "o.fits"), "--checkpoint",
+    assert measure(inputs, "--output", str(tmp_path / "o.fits"), "--run-dir",
                    str(result.truth_path)) == 2
-    assert "--checkpoint" in capsys.readouterr().err
-    assert measure(inputs, "--output", str(tmp_path / "o.fits"), "--checkpoint",
+    assert "--run-dir" in capsys.readouterr().err
+    assert measure(inputs, "--output", str(tmp_path / "o.fits"), "--run-dir",
                    str(tmp_path / "o.fits")) == 2
+    assert "--run-dir: " in capsys.readouterr().err
     assert not (tmp_path / "o.fits").exists()
 
 
@@ -108,52 +109,61 @@ def test_failed_write_leaves_no_partial_file_and_keeps_the_old_one(tmp_path):
 
 def test_file_size_limit_leaves_no_partial_file_and_rerun_loses_nothing(inputs, tmp_path):
     """``ulimit -f`` makes the catalogue write fail (EFBIG) after every row is measured;
-    the checkpoint, smaller than the limit, keeps them, and a rerun only writes."""
+    the run directory, whose files are each smaller than the limit, keeps them, and a
+    rerun only writes."""
     reference = tmp_path / "reference.fits"
-    checkpoint = tmp_path / "run.ckpt"
-    assert measure(inputs, "--output", str(reference), "--checkpoint",
-                   str(tmp_path / "reference.ckpt")) == 0
-    sizes = os.path.getsize(tmp_path / "reference.ckpt"), os.path.getsize(reference)
-    assert sizes[0] + 4096 < sizes[1]
-    limit_kib = (sizes[0] + sizes[1]) // 2 // 1024
+    run_dir = tmp_path / "run"
+    assert measure(inputs, "--output", str(reference), "--run-dir",
+                   str(tmp_path / "reference.run")) == 0
+    largest = max(os.path.getsize(f) for f in (tmp_path / "reference.run").iterdir())
+    size = os.path.getsize(reference)
+    assert largest + 4096 < size
+    limit_kib = (largest + size) // 2 // 1024
     output = tmp_path / "out" / "full.fits"
     output.parent.mkdir()
     command = " ".join(f"'{a}'" for a in [*COMMAND, "measure", *inputs, "--output",
-                                           str(output), "--checkpoint", str(checkpoint)])
+                                           str(output), "--run-dir", str(run_dir)])
     run = subprocess.run(["bash", "-c", f"ulimit -f {limit_kib}; exec {command}"],
                          capture_output=True, text=True, timeout=300)
     assert run.returncode == 1, run.stderr
     assert "Traceback" not in run.stderr
-    assert f"cannot write {output}: File too large" in run.stderr
+    assert f"cannot write {output}: " in run.stderr and "File too large" in run.stderr
     assert "measured rows are kept in" in run.stderr
     assert os.listdir(output.parent) == []  # no partial file, no temporary file
-    assert len(checkpoint.read_text().splitlines()) == 1 + 7
+    rows = sum(len(f.read_text().splitlines()) - 1 for f in run_dir.glob("tile-*.jsonl"))
+    assert rows == 7
     # The fault fixed, the same command measures nothing again and writes the catalogue.
-    kept = checkpoint.read_bytes()
+    kept = {f.name: f.read_bytes() for f in run_dir.iterdir()}
     rerun = subprocess.run([*COMMAND, "measure", *inputs, "--output", str(output),
-                            "--checkpoint", str(checkpoint)],
+                            "--run-dir", str(run_dir)],
                            capture_output=True, text=True, timeout=300)
     assert rerun.returncode == 0, rerun.stderr
-    assert checkpoint.read_bytes() == kept  # every group came from the checkpoint
+    # Every tile came from the run directory.
+    assert {f.name: f.read_bytes() for f in run_dir.iterdir()} == kept
     a, b = read_catalogue_file(reference), read_catalogue_file(output)
     for name in a.colnames:
         np.testing.assert_array_equal(a[name], b[name], err_msg=name)
 
 
-def test_checkpoint_path_that_cannot_be_a_file_is_refused(inputs, tmp_path, capsys):
+def test_run_dir_that_cannot_be_a_directory_is_refused(inputs, tmp_path, capsys):
     output = str(tmp_path / "shear.fits")
-    assert measure(inputs, "--output", output, "--checkpoint",
-                   str(tmp_path / "missing" / "run.ckpt")) == 2
-    assert "--checkpoint: directory" in capsys.readouterr().err
-    assert measure(inputs, "--output", output, "--checkpoint", str(tmp_path)) == 2
-    assert f"--checkpoint: {tmp_path} is a directory" in capsys.readouterr().err
+    assert measure(inputs, "--output", output, "--run-dir",
+                   str(tmp_path / "missing" / "run")) == 2
+    assert "--run-dir: directory" in capsys.readouterr().err
+    (tmp_path / "old.ckpt").write_text("{}\n")
+    assert measure(inputs, "--output", output, "--run-dir", str(tmp_path / "old.ckpt")) == 2
+    assert "is not a directory" in capsys.readouterr().err
+    # The option of older versions says what replaced it.
+    assert measure(inputs, "--output", output, "--checkpoint", str(tmp_path / "x.ckpt")) == 2
+    assert "--checkpoint: replaced by --run-dir" in capsys.readouterr().err
     assert not os.path.exists(output)
 
 
-def test_checkpoint_path_that_cannot_be_a_file_is_invalid_in_python(field, bank, tmp_path):
+def test_run_dir_that_cannot_be_a_directory_is_invalid_in_python(field, bank, tmp_path):
     from lensmc import InvalidArgumentError
     from pipeline_helpers import measure as run
 
-    for path in (tmp_path, tmp_path / "missing" / "run.ckpt"):
-        with pytest.raises(InvalidArgumentError, match="checkpoint"):
-            run(field, bank, checkpoint=path)
+    (tmp_path / "file").write_text("x")
+    for path in (tmp_path / "file", tmp_path / "missing" / "run"):
+        with pytest.raises(InvalidArgumentError, match="run_dir"):
+            run(field, bank, run_dir=path)

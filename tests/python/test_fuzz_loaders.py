@@ -1,5 +1,5 @@
 """A short run of the fuzz targets (:mod:`fuzz_loaders`) for the FITS loaders and the
-checkpoint reader: mutated corpus files give a valid result or an InvalidArgumentError."""
+run directory's readers: mutated corpus files give a valid result or an InvalidArgumentError."""
 
 import time
 
@@ -24,11 +24,12 @@ def test_corpus_files_load(tmp_path):
     path = tmp_path / "p.fits"
     path.write_bytes((fuzz_loaders.CORPUS / "psf_oversampled.fits").read_bytes())
     assert fuzz_loaders.load_psf(path).oversampling == 3
-    path = tmp_path / "c.ckpt"
-    path.write_bytes(fuzz_loaders.corpus("checkpoint")[0])
-    store = fuzz_loaders.Checkpoint(path, fuzz_loaders.FINGERPRINT)
-    assert sorted(store.resume(fuzz_loaders.TASKS, fuzz_loaders.OBJECT_IDS)) == [0, 1, 2]
-    store.close()
+    directory = fuzz_loaders._run_directory(fuzz_loaders.corpus("manifest")[0],
+                                            fuzz_loaders.corpus("tile")[0])
+    try:
+        assert sorted(fuzz_loaders._resume(directory)) == [0, 1, 2]
+    finally:
+        fuzz_loaders.shutil.rmtree(directory)
 
 
 def test_huge_axis_count_is_refused_not_looped_over():

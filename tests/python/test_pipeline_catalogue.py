@@ -1,5 +1,5 @@
 """The output catalogue (:mod:`lensmc.pipeline.catalogue`): FITS and HDF5 files with their
-header, chains, and chains through a checkpoint.
+header, chains, and chains through a run directory.
 """
 
 import json
@@ -9,7 +9,7 @@ import pytest
 from astropy.io import fits
 
 from lensmc import MEASUREMENT_FLAGS
-from lensmc.pipeline import read_catalogue_file, write_catalogue
+from lensmc.pipeline import PipelineConfig, read_catalogue_file, write_catalogue
 from pipeline_helpers import NO_DATA, OFF_IMAGE, assert_tables_identical, measure, short_chains
 
 
@@ -34,14 +34,17 @@ def test_output_fits_hdf5_and_chains(field, bank, tmp_path):
     assert_tables_identical(table, back)
     np.testing.assert_array_equal(back_chains["E1"], chains["E1"])
     assert json.loads(fits.getheader(tmp_path / "shear.fits", 1)["FLAGS"]) == flags
-    # Chains survive a checkpoint: a resumed run returns them unchanged.
-    checkpoint = tmp_path / "chains.ckpt"
+    # Chains survive a run directory: a resumed run returns them unchanged.
+    run_dir = tmp_path / "chains.run"
+    small = PipelineConfig(tile_size=10.0)
     first = measure(field, bank, config=short_chains(300, 40), return_chains=True,
-                    checkpoint=checkpoint)
-    lines = checkpoint.read_text().splitlines()
-    checkpoint.write_text("\n".join(lines[:4]) + "\n")
+                    run_dir=run_dir, pipeline=small)
+    tiles = sorted(run_dir.glob("tile-*.jsonl"))
+    assert len(tiles) > 2
+    for extra in tiles[2:]:
+        extra.unlink()
     resumed = measure(field, bank, config=short_chains(300, 40), return_chains=True,
-                      checkpoint=checkpoint, workers=2)
+                      run_dir=run_dir, workers=2, pipeline=small)
     for a, b in zip(first, resumed):
         assert_tables_identical(a, b)
     assert_tables_identical(first[1], chains)

@@ -1,7 +1,8 @@
-"""Checkpoints that cannot wedge a run (:mod:`lensmc.pipeline.checkpoint`): every line is
-checked against the record table when read, a line that fails (edited rows, wrong types,
-bytes that are not UTF-8) is reported and its group measured again, and a checkpoint in
-use by another run is refused through its lock.
+"""Run directories that cannot wedge a run (:mod:`lensmc.pipeline.checkpoint`): every tile
+file is checked against the record table when read, a file that fails (edited rows, wrong
+types, bytes that are not UTF-8, a line missing, the header of another tile or run) is
+reported and its tile measured again, a directory in use by another run is refused through
+its lock, and what a killed run leaves (temporary files) is cleared.
 """
 
 import json
@@ -11,24 +12,32 @@ import numpy as np
 import pytest
 
 from lensmc import InvalidArgumentError
-from lensmc.pipeline.checkpoint import Checkpoint
-from pipeline_helpers import measure
+from lensmc.pipeline import PipelineConfig
+from lensmc.pipeline.checkpoint import RunDirectory
+from lensmc.pipeline.inputs import read_catalogue
+from lensmc.pipeline.tasks import build_tasks
+from lensmc.pipeline.tiles import build_tiles
+from pipeline_helpers import measure, tile_files
+
+SMALL = PipelineConfig(tile_size=10.0)
+LOGGER = "lensmc.pipeline.checkpoint"
 
 
 @pytest.fixture(scope="module")
 def reference(field, bank):
-    return measure(field, bank)
+    return measure(field, bank, pipeline=SMALL)
 
 
 @pytest.fixture()
 def complete(field, bank, tmp_path, reference):
-    """A complete checkpoint of the reference run, as a list of lines."""
-    path = tmp_path / "run.ckpt"
-    table = measure(field, bank, checkpoint=path)
+    """A complete run directory of the reference run, and its tile files."""
+    path = tmp_path / "run"
+    table = measure(field, bank, run_dir=path, pipeline=SMALL)
     assert_same(reference, table)
-    lines = path.read_bytes().split(b"\n")
-    assert len([x for x in lines if x.strip()]) == len(reference) + 1
-    return path, lines
+    files = tile_files(path)
+    assert len(files) >= 3
+    assert sum(len(f.read_bytes().splitlines()) - 1 for f in files) == len(reference)
+    return path, files
 
 
 def assert_same(a, b):
@@ -66,82 +75,116 @@ EDITS = {
     "wrong_group_id": set_first("GROUP_ID", -5),
     "empty_rows": lambda r: r.update(rows=[]),
     "rows_a_string": lambda r: r.update(rows="rows"),
-    "task_a_string": lambda r: r.update(task="1"),
+    "task_a_string": lambda r: r.update(task=str(r["task"])),
     "task_of_no_group": lambda r: r.update(task=10**6),
+    "task_a_boolean": lambda r: r.update(task=True),
     "chain_of_a_stranger": lambda r: r.update(chains={"987654": [[0.0] * 5]}),
     "chain_not_numbers": lambda r: r.update(chains={str(r["rows"][0]["OBJECT_ID"]): "x"}),
 }
 
 
-@pytest.mark.parametrize("kind", sorted(EDITS))
-def test_edited_checkpoint_line_is_measured_again(field, bank, complete, reference, kind,
-                                                  caplog):
-    path, lines = complete
-    lines[2] = edit(lines[2], EDITS[kind])
-    path.write_bytes(b"\n".join(lines))
-    with caplog.at_level(logging.WARNING, logger="lensmc.pipeline.checkpoint"):
-        resumed = measure(field, bank, checkpoint=path)
-    assert_same(reference, resumed)
-    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
-    assert len(warnings) == 1 and "line 3 is not usable" in warnings[0]
-    # The checkpoint is whole again: the next run reads every line without a warning.
+def resume_warnings(field, bank, path, reference, caplog):
+    """Resume on `path`: the catalogue is the reference; returns the warnings logged."""
     caplog.clear()
-    with caplog.at_level(logging.WARNING, logger="lensmc.pipeline.checkpoint"):
-        assert_same(reference, measure(field, bank, checkpoint=path))
-    assert not caplog.records
+    with caplog.at_level(logging.WARNING, logger=LOGGER):
+        assert_same(reference, measure(field, bank, run_dir=path, pipeline=SMALL))
+    return [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
 
 
-def test_checkpoint_bytes_that_are_not_utf8_are_measured_again(field, bank, complete,
-                                                              reference, caplog):
-    path, lines = complete
-    lines[1] = lines[1][:40] + b"\xff\xfe\x80" + lines[1][40:]
-    lines[4] = b"\xc3\x28 garbage"
-    path.write_bytes(b"\n".join(lines))
-    with caplog.at_level(logging.WARNING, logger="lensmc.pipeline.checkpoint"):
-        resumed = measure(field, bank, checkpoint=path)
-    assert_same(reference, resumed)
-    messages = [r.getMessage() for r in caplog.records]
-    assert sum("not UTF-8" in m for m in messages) == 2
+@pytest.mark.parametrize("kind", sorted(EDITS))
+def test_edited_tile_file_is_measured_again(field, bank, complete, reference, kind, caplog):
+    path, files = complete
+    lines = files[1].read_bytes().splitlines()
+    lines[1] = edit(lines[1], EDITS[kind])
+    files[1].write_bytes(b"\n".join(lines) + b"\n")
+    warnings = resume_warnings(field, bank, path, reference, caplog)
+    assert len(warnings) == 1
+    assert f"tile file {files[1].name} is not usable (line 2" in warnings[0]
+    # The tile file is whole again: the next run reads every file without a warning.
+    assert resume_warnings(field, bank, path, reference, caplog) == []
 
 
-def test_checkpoint_header_that_is_not_utf8_is_refused(field, bank, complete):
-    path, lines = complete
-    lines[0] = b"\xff" + lines[0]
-    path.write_bytes(b"\n".join(lines))
-    with pytest.raises(InvalidArgumentError, match="not a lensmc checkpoint"):
-        measure(field, bank, checkpoint=path)
+HEADER_EDITS = {
+    "other_tile": lambda h: h.update(tile=h["tile"] + 1),
+    "other_run": lambda h: h.update(fingerprint="f" * 64),
+    "other_tasks": lambda h: h.update(tasks=h["tasks"][:-1] + [10**6]),
+    "other_version": lambda h: h.update(lensmc_tile=99),
+}
 
 
-def test_checkpoint_in_use_by_another_run_is_refused(field, bank, complete, reference):
-    path, lines = complete
-    other = Checkpoint(path, json.loads(lines[0])["fingerprint"])
-    other.resume([], [])
-    try:
-        with pytest.raises(InvalidArgumentError, match="in use by another run"):
-            measure(field, bank, checkpoint=path)
-    finally:
-        other.close()
-    # Released: the checkpoint is usable again, and still complete.
-    assert_same(reference, measure(field, bank, checkpoint=path))
+@pytest.mark.parametrize("kind", sorted(HEADER_EDITS))
+def test_tile_file_of_another_tile_or_run_is_measured_again(field, bank, complete, reference,
+                                                           kind, caplog):
+    path, files = complete
+    lines = files[0].read_bytes().splitlines()
+    lines[0] = edit(lines[0], HEADER_EDITS[kind])
+    files[0].write_bytes(b"\n".join(lines) + b"\n")
+    [warning] = resume_warnings(field, bank, path, reference, caplog)
+    assert f"{files[0].name} is not usable (line 1: not the header" in warning
 
 
-def test_checkpoint_lock_survives_the_rewrite_of_a_damaged_file(field, bank, complete):
-    """Dropping a bad line replaces the file; the lock must move to the new file, or a
-    second run could append to the name while the first appends to an unlinked file."""
-    path, lines = complete
-    key = json.loads(lines[0])["fingerprint"]
-    path.write_bytes(b"\n".join(lines[:3] + [b"{torn"]))
-    first = Checkpoint(path, key)
-    from lensmc.pipeline.tasks import build_tasks
-    from lensmc.pipeline.inputs import read_catalogue
+def test_tile_files_cut_short_or_not_utf8_are_measured_again(field, bank, complete,
+                                                             reference, caplog):
+    path, files = complete
+    files[0].write_bytes(files[0].read_bytes()[:-40])  # the last line torn
+    data = files[1].read_bytes()
+    files[1].write_bytes(data[:60] + b"\xff\xfe\x80" + data[60:])
+    lines = files[2].read_bytes().splitlines()
+    files[2].write_bytes(b"\n".join(lines[:-1]) + b"\n")  # a whole task line missing
+    warnings = resume_warnings(field, bank, path, reference, caplog)
+    assert len(warnings) == 3
+    assert "not JSON" in warnings[0] and "not UTF-8" in warnings[1]
+    assert f"{len(lines) - 2} task lines for {len(lines) - 1} tasks" in warnings[2]
+    assert resume_warnings(field, bank, path, reference, caplog) == []
 
+
+def test_manifest_that_is_not_one_or_of_another_tile_size_is_refused(field, bank, complete):
+    path, _ = complete
+    manifest = path / "manifest.json"
+    original = manifest.read_bytes()
+    with pytest.raises(InvalidArgumentError, match=r"tile_size \(--tile-size\) 10.0"):
+        measure(field, bank, run_dir=path, pipeline=PipelineConfig(tile_size=20.0))
+    manifest.write_bytes(b"\xff" + original)
+    with pytest.raises(InvalidArgumentError, match="not a lensmc run manifest"):
+        measure(field, bank, run_dir=path, pipeline=SMALL)
+    record = json.loads(original)
+    record["tiles"] = record["tiles"][:-1]
+    manifest.write_text(json.dumps(record))
+    with pytest.raises(InvalidArgumentError, match="other tiles"):
+        measure(field, bank, run_dir=path, pipeline=SMALL)
+    # Without a manifest, a directory that holds files is not taken for a run directory.
+    manifest.unlink()
+    with pytest.raises(InvalidArgumentError, match="has no manifest.json"):
+        measure(field, bank, run_dir=path, pipeline=SMALL)
+
+
+def _tiles(field):
     _, exposures, _, catalogue = field
     cat = read_catalogue(catalogue, wcs=exposures[0].wcs)
-    tasks = build_tasks(cat, 0.0, 5)
-    assert len(first.resume(tasks, cat["id"])) == 2
+    return build_tiles(build_tasks(cat, 1.0, 5), cat, SMALL.tile_size), cat["id"]
+
+
+def test_run_directory_in_use_by_another_run_is_refused(field, bank, complete, reference):
+    path, _ = complete
+    key = json.loads((path / "manifest.json").read_text())["fingerprint"]
+    tiles, ids = _tiles(field)
+    other = RunDirectory(path, key, SMALL.tile_size)
+    assert len(other.open(tiles, ids)) == len(reference)
     try:
-        second = Checkpoint(path, key)
-        with pytest.raises(InvalidArgumentError, match="in use"):
-            second.resume(tasks, cat["id"])
+        with pytest.raises(InvalidArgumentError, match="in use by another run"):
+            measure(field, bank, run_dir=path, pipeline=SMALL)
     finally:
-        first.close()
+        other.close()
+    # Released: the run directory is usable again, and still complete.
+    assert_same(reference, measure(field, bank, run_dir=path, pipeline=SMALL))
+
+
+def test_temporary_files_of_a_killed_run_are_cleared(field, bank, complete, reference,
+                                                     caplog):
+    path, files = complete
+    (path / ".tile-abc.part").write_bytes(files[0].read_bytes()[:10])
+    files[-1].unlink()
+    assert resume_warnings(field, bank, path, reference, caplog) == []
+    assert sorted(p.name for p in path.iterdir() if not p.name.startswith("tile-")) \
+        == [".lock", "manifest.json"]
+    assert [f.name for f in tile_files(path)] == [f.name for f in files]

@@ -185,27 +185,27 @@ def test_cli_measures_a_detector_mef_and_names_a_bad_hdu(sim, runs, tmp_path, ca
     assert "1 image HDU(s)" in capsys.readouterr().err
 
 
-def test_checkpoint_of_windowed_inputs_resumes_and_refuses_a_changed_file(sim, tmp_path):
+def test_run_directory_of_windowed_inputs_resumes_and_refuses_a_changed_file(sim, tmp_path):
     import shutil
 
     _, files, truth = sim
     image = tmp_path / "image.fits"
     shutil.copy(files.image, image)
     psf = load_psf(files.psf)
-    checkpoint = tmp_path / "run.jsonl"
+    run_dir = tmp_path / "run"
     catalogue = truth[:3]
 
     def run():
         return measure_catalogue(open_exposure_file(image), [psf], catalogue,
-                                 measure_config=fast(), checkpoint=checkpoint, progress=False)
+                                 measure_config=fast(), run_dir=run_dir, progress=False)
 
     first = run()
-    lines = checkpoint.read_text().count("\n")
+    written = {f.name: f.stat().st_mtime_ns for f in run_dir.iterdir()}
     assert_tables_identical(first, run())  # resumed: nothing measured again
-    assert checkpoint.read_text().count("\n") == lines
+    assert {f.name: f.stat().st_mtime_ns for f in run_dir.iterdir()} == written
     with fits.open(image, mode="update") as hdus:  # one pixel changes
         hdus[0].data[5, 5] += 1.0
-    with pytest.raises(InvalidArgumentError, match="checkpoint"):
+    with pytest.raises(InvalidArgumentError, match="run_dir.*fingerprint"):
         run()
 
 

@@ -1,6 +1,6 @@
 """The executors of a catalogue run: in-process, threads, a local pool of processes (with
 "spawn", and with the default start method) and a real two-worker
-``distributed.LocalCluster``, all giving the same rows bit for bit; checkpoints resumed on
+``distributed.LocalCluster``, all giving the same rows bit for bit; run directories resumed on
 each; progress and the run summary; the CLI's ``--scheduler``, on the cluster and on an
 address nobody listens on.
 
@@ -20,7 +20,7 @@ from astropy.table import Table
 from lensmc import MEASUREMENT_FLAGS, MeasureConfig, TemplateBank
 from lensmc.cli import main
 from lensmc.errors import InvalidArgumentError
-from lensmc.pipeline import load_exposure, load_psf, measure_catalogue
+from lensmc.pipeline import PipelineConfig, load_exposure, load_psf, measure_catalogue
 from lensmc.pipeline.executor import connect
 from lensmc.simulation import SimulationConfig, simulate_field
 
@@ -153,13 +153,6 @@ def test_cli_measures_on_a_running_scheduler(field, client, tmp_path, capsys):
     assert "--workers: not with --scheduler" in capsys.readouterr().err
 
 
-def _truncate(path, kept):
-    """Keep the header and the first `kept` finished tasks (as a killed run leaves it)."""
-    lines = path.read_text().splitlines()
-    path.write_text("\n".join(lines[:1 + kept]) + "\n")
-    return len(lines) - 1
-
-
 def _measured(caplog):
     """Objects measured by the last run, from its summary line."""
     lines = [r.getMessage() for r in caplog.records if "objects measured" in r.getMessage()]
@@ -167,32 +160,38 @@ def _measured(caplog):
 
 
 @pytest.mark.parametrize("executor", ["in-process", "processes", "dask"])
-def test_resume_from_a_checkpoint_on_each_executor(field, bank, reference, client, tmp_path,
-                                                   caplog, executor):
+def test_resume_from_a_run_directory_on_each_executor(field, bank, reference, client,
+                                                      tmp_path, caplog, executor):
     options = {"in-process": {}, "processes": {"workers": 2}, "dask": {"client": client}}
-    path = tmp_path / "run.ckpt"
+    path = tmp_path / "run"
+    small = PipelineConfig(tile_size=10.0)
     caplog.set_level(logging.INFO, logger="lensmc.pipeline.run")
     # The first run in-process (the executors' full runs are tested above), then resumed
     # on the executor under test.
-    assert_identical(reference, run(field, bank, checkpoint=path))
-    header = json.loads(path.read_text().splitlines()[0])
-    assert header["lensmc_checkpoint"] == 3 and len(header["fingerprint"]) == 64
-    tasks = _truncate(path, 2)
-    assert tasks == len(reference)  # one object per group on this grid
-    resumed = run(field, bank, checkpoint=path, **options[executor])
+    assert_identical(reference, run(field, bank, run_dir=path, config=small))
+    manifest = json.loads((path / "manifest.json").read_text())
+    assert manifest["lensmc_run"] == 1 and len(manifest["fingerprint"]) == 64
+    files = sorted(path.glob("tile-*.jsonl"))
+    assert [m["file"] for m in manifest["tiles"]] == [f.name for f in files]
+    assert len(files) > 2
+    kept = sum(len(f.read_text().splitlines()) - 1 for f in files[:2])
+    for f in files[2:]:
+        f.unlink()
+    resumed = run(field, bank, run_dir=path, config=small, **options[executor])
     assert_identical(reference, resumed)
-    assert _measured(caplog) == tasks - 2
-    # The checkpoint is complete again: a third run measures nothing.
-    assert_identical(reference, run(field, bank, checkpoint=path, **options[executor]))
+    assert _measured(caplog) == len(reference) - kept
+    # The run directory is complete again: a third run measures nothing.
+    assert_identical(reference, run(field, bank, run_dir=path, config=small,
+                                    **options[executor]))
     assert _measured(caplog) == 0
 
 
-def test_checkpoint_of_another_version_is_refused(field, bank, tmp_path, monkeypatch):
-    path = tmp_path / "run.ckpt"
-    run(field, bank, checkpoint=path)
+def test_run_directory_of_another_version_is_refused(field, bank, tmp_path, monkeypatch):
+    path = tmp_path / "run"
+    run(field, bank, run_dir=path)
     monkeypatch.setattr("lensmc.pipeline.checkpoint.__version__", "0.0.0-other")
     with pytest.raises(InvalidArgumentError, match="version"):
-        run(field, bank, checkpoint=path)
+        run(field, bank, run_dir=path)
 
 
 def test_progress_and_summary(field, bank, reference, capsys):

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from lensmc import MeasureConfig, TemplateBank
-from lensmc.pipeline import PIPELINE_FLAGS, measure_catalogue
+from lensmc.pipeline import PIPELINE_FLAGS, PipelineConfig, measure_catalogue
 from lensmc.pipeline.group_measurement import failed_result
 from lensmc.pipeline.tasks import GroupTask
 from test_pipeline_executor import assert_identical, tiny_field
@@ -36,7 +36,7 @@ def test_a_worker_killed_mid_run_costs_no_row_and_duplicates_none(tmp_path):
     bank = TemplateBank()
     reference = measure_catalogue(exposures, psfs, catalogue, measure_config=short_chains(),
                                   bank=bank, progress=False)
-    path = tmp_path / "run.ckpt"
+    path = tmp_path / "run"
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                                   dashboard_address=":0") as cluster, \
             distributed.Client(cluster, set_as_default=False) as client:
@@ -47,7 +47,8 @@ def test_a_worker_killed_mid_run_costs_no_row_and_duplicates_none(tmp_path):
         def measure():
             out["table"] = measure_catalogue(exposures, psfs, catalogue,
                                              measure_config=short_chains(), bank=bank,
-                                             progress=False, client=client, checkpoint=path)
+                                             progress=False, client=client, run_dir=path,
+                                             config=PipelineConfig(tile_size=10.0))
 
         thread = threading.Thread(target=measure)
         thread.start()
@@ -65,7 +66,8 @@ def test_a_worker_killed_mid_run_costs_no_row_and_duplicates_none(tmp_path):
     table = out["table"]
     assert_identical(reference, table)
     assert len(np.unique(table["OBJECT_ID"])) == len(catalogue)
-    tasks = [json.loads(line)["task"] for line in path.read_text().splitlines()[1:]]
+    tasks = [json.loads(line)["task"] for f in sorted(path.glob("tile-*.jsonl"))
+             for line in f.read_text().splitlines()[1:]]
     assert sorted(tasks) == list(range(len(catalogue)))  # each group recorded once
 
 

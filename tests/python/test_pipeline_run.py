@@ -1,5 +1,5 @@
 """The catalogue run (:mod:`lensmc.pipeline.run`): accuracy against deeper data and joint fits,
-identical results for any number of workers, checkpoints and resume, capped groups.
+identical results for any number of workers, run directories and resume, capped groups.
 
 Small simulated fields (``field`` in ``conftest.py``), MAP-only fits where the test is about
 plumbing and short chains where MCMC output is needed.
@@ -33,6 +33,7 @@ from pipeline_helpers import (
     measure,
     paint,
     short_chains,
+    tile_files,
 )
 
 
@@ -125,24 +126,27 @@ def test_results_identical_for_one_and_two_workers(field, bank):
     assert config.keep_chain is False
 
 
-def test_resume_from_a_checkpoint(field, bank, tmp_path):
-    path = tmp_path / "run.ckpt"
-    full = measure(field, bank, checkpoint=path)
-    lines = path.read_text().splitlines()
-    assert len(lines) == 1 + len(full)  # header + one line per group (all isolated)
-    # An interrupted run: two groups done, and a torn last line.
-    path.write_text("\n".join(lines[:3]) + "\n" + lines[3][: len(lines[3]) // 2])
-    resumed = measure(field, bank, checkpoint=path, workers=2)
+def test_resume_from_a_run_directory(field, bank, tmp_path):
+    path = tmp_path / "run"
+    small = PipelineConfig(tile_size=10.0)
+    full = measure(field, bank, run_dir=path, pipeline=small)
+    files = tile_files(path)
+    assert len(files) > 2
+    # An interrupted run: two tiles done, a third torn (a copy cut short).
+    for extra in files[3:]:
+        extra.unlink()
+    files[2].write_bytes(files[2].read_bytes()[:100])
+    resumed = measure(field, bank, run_dir=path, workers=2, pipeline=small)
     assert_tables_identical(full, resumed)
-    records = [json.loads(line) for line in path.read_text().splitlines()[1:]]
-    tasks = [r["task"] for r in records]
+    tasks = [json.loads(line)["task"] for f in tile_files(path)
+             for line in f.read_text().splitlines()[1:]]
     assert sorted(tasks) == list(range(len(full)))
-    # A finished checkpoint measures nothing more, and a different run refuses it.
-    assert_tables_identical(full, measure(field, bank, checkpoint=path))
+    # A finished run directory measures nothing more, and a different run refuses it.
+    assert_tables_identical(full, measure(field, bank, run_dir=path, pipeline=small))
     other = fast()
     other.seed = 3
-    with pytest.raises(InvalidArgumentError, match="checkpoint"):
-        measure(field, bank, config=other, checkpoint=path)
+    with pytest.raises(InvalidArgumentError, match=r"run_dir \(--run-dir\).*fingerprint"):
+        measure(field, bank, config=other, run_dir=path, pipeline=small)
 
 
 def test_large_groups_are_capped_and_flagged(field, bank):

@@ -7,9 +7,9 @@ stamps with masks, background and noise (:mod:`.stamps`), friend-of-friend group
 (:mod:`.grouping`), the tasks made of them (:mod:`.tasks`) and the sky tiles that carry
 them to the workers (:mod:`.tiles`), exposures read by windows from (multi-extension)
 files (:mod:`.fits_windows`, :mod:`.detectors`), the measurement of one group
-from an explicit worker context (:mod:`.group_measurement`), rows (:mod:`.rows`),
-checkpoints (:mod:`.checkpoint`), the executors (:mod:`.executor`: in-process, threads,
-local processes; :mod:`.dask_executor`: a Dask cluster), progress and the run summary
+from an explicit worker context (:mod:`.group_measurement`), rows (:mod:`.rows`), run
+directories of finished tiles (:mod:`.checkpoint`), the executors (:mod:`.executor`:
+in-process, threads, local processes; :mod:`.dask_executor`: a Dask cluster), progress and the run summary
 (:mod:`.progress`), the run itself (:mod:`.run`) and the output catalogue
 (:mod:`.catalogue`).
 

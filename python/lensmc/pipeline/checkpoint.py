@@ -1,13 +1,25 @@
-"""Checkpoints of a catalogue run: finished groups as JSON lines, appended as they finish.
+"""A run directory: the finished sky tiles of a catalogue run, one file each, and a manifest.
 
-The first line is a header with the format version and a fingerprint of everything that
-determines the rows: the inputs' pixels and metadata, the catalogue, every setting, the
-package version and the versions of the flag definitions. A checkpoint written by another
-run (other inputs, other settings, or another version of lensmc) is refused instead of
-mixing rows. Every other line is checked against the record table when read (task id,
-columns and their types, the members' OBJECT_IDs): a line that fails, such as a torn last
-line from a run killed while writing, an edited line or bytes that are not UTF-8, is
-reported and its group measured again. The file is locked while a run uses it.
+``manifest.json`` is written once, when the directory is started. It records the format
+version, the run's :func:`fingerprint` (everything that determines the rows: the inputs'
+pixels and metadata, the catalogue, every setting, the package version and the versions of
+the flag definitions), those versions in plain words, the tile grid (:mod:`.tiles`) and the
+list of tiles with their tasks. A directory of another run (other inputs, settings, lensmc
+version or tile size) is refused instead of mixing rows.
+
+Each tile, once all its groups are measured, is written as ``tile-NNNNNN.jsonl``: to a
+temporary file in the same directory, synced, then renamed onto its name, so a tile file is
+either absent or whole. The file is JSON lines: a header (format version, fingerprint, tile
+number and task ids), then one line per task with its rows and chains. JSON is used rather
+than a FITS table because it carries the rows and the chains (of any length) of a task
+together, it is checked line by line against the record table (:func:`check_line`), and
+Python writes every float as the shortest text that reads back to the same bits (NaN and
+infinities included), so rows round-trip value for value.
+
+When a run starts again on the directory, a tile whose file is present and passes every
+check is skipped; a tile file that fails (edited, torn by a copy, bytes that are not UTF-8)
+is reported and its tile measured again. The directory is locked (``.lock``, an advisory
+``flock``) while a run uses it, so two runs cannot write to it at once.
 """
 
 from __future__ import annotations
@@ -19,7 +31,7 @@ import json
 import logging
 import os
 import tempfile
-from typing import Any, Dict, Mapping, Optional, Sequence, TextIO, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -34,13 +46,19 @@ from .inputs import ExposureInput, PSFInput
 from .rows import plain_row
 from .tasks import GroupTask
 
-__all__ = ["CHECKPOINT_VERSION", "fingerprint", "check_line", "Checkpoint"]
+__all__ = ["RUN_FORMAT_VERSION", "MANIFEST", "fingerprint", "check_line", "tile_file_name",
+           "RunDirectory"]
 
 log = logging.getLogger(__name__)
 
-#: Version of the checkpoint format (3: the fingerprint covers the package and flag versions).
-CHECKPOINT_VERSION = 3
+#: Version of the run directory format (manifest and tile files).
+RUN_FORMAT_VERSION = 1
+#: The manifest's file name in a run directory.
+MANIFEST = "manifest.json"
+_LOCK = ".lock"
+_TEMPORARY_PREFIX = ".tile-"
 
+#: Rows and chains of finished tasks, by task id.
 Done = Dict[int, Tuple[list, Dict[int, np.ndarray]]]
 
 _COLUMN_NAMES = frozenset(c.name for c in record_table.COLUMNS)
@@ -90,7 +108,7 @@ def _value_ok(value: Any, dtype: str) -> bool:
 
 
 def check_line(record: Any, task: GroupTask, member_ids: Sequence[int]) -> Optional[str]:
-    """What is wrong with a decoded checkpoint line for `task`, or None when it is usable.
+    """What is wrong with a decoded task line of a tile file for `task`, or None when usable.
 
     A usable line has the task's id, one row per member with every catalogue column of
     the record table (:data:`lensmc.record.COLUMNS`) and no other, each of its type, the
@@ -131,175 +149,273 @@ def check_line(record: Any, task: GroupTask, member_ids: Sequence[int]) -> Optio
     return None
 
 
-def _lock(path: str) -> int:
-    """A descriptor of `path` (created if missing) holding an exclusive advisory lock."""
-    for _ in range(5):
+
+
+def tile_file_name(index: int) -> str:
+    """The file name of tile `index` (its position in the run's list of tiles)."""
+    return f"tile-{index:06d}.jsonl"
+
+
+def _sync_directory(path: str) -> None:
+    """Make a rename in directory `path` durable (where the platform allows it)."""
+    with contextlib.suppress(OSError):
+        descriptor = os.open(path, os.O_RDONLY)
         try:
-            descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as error:
-            raise InvalidArgumentError(f"checkpoint {path}: cannot open "
-                                       f"({error.strerror or error})") from None
-        try:
-            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+            os.fsync(descriptor)
+        finally:
             os.close(descriptor)
-            raise InvalidArgumentError(f"checkpoint {path}: in use by another run (it holds "
-                                       f"the file's lock); wait for that run to finish or "
-                                       f"choose another checkpoint") from None
-        # The file may have been replaced between open and lock: lock what the name holds.
-        try:
-            if os.stat(path).st_ino == os.fstat(descriptor).st_ino:
-                return descriptor
-        except FileNotFoundError:
-            pass
-        os.close(descriptor)
-    raise InvalidArgumentError(f"checkpoint {path}: keeps being replaced by another process")
 
 
-class Checkpoint:
-    """A run's checkpoint file: :meth:`resume` reads it, :meth:`append` adds a group.
+def _write_atomically(directory: str, name: str, data: bytes) -> None:
+    """Write `data` to `directory`/`name` through a synced temporary file and a rename."""
+    target = os.path.join(directory, name)
+    try:
+        descriptor, temporary = tempfile.mkstemp(prefix=_TEMPORARY_PREFIX, suffix=".part",
+                                                 dir=directory)
+    except OSError as error:
+        raise OutputWriteError(error.errno, f"cannot write {target}: "
+                               f"{error.strerror or error}") from None
+    try:
+        with os.fdopen(descriptor, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(temporary, target)
+    except OSError as error:
+        with contextlib.suppress(OSError):
+            os.unlink(temporary)
+        raise OutputWriteError(error.errno, f"cannot write {target}: "
+                               f"{error.strerror or error}") from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(temporary)
+        raise
+    _sync_directory(directory)
 
-    The file is locked (``fcntl.flock``, advisory) from :meth:`resume` to :meth:`close`,
-    so a second run on the same checkpoint is refused instead of both appending.
+
+def _plan(tiles: Sequence[Sequence[GroupTask]]) -> List[Dict[str, Any]]:
+    """The manifest's list of tiles: file name, task ids and number of objects of each."""
+    return [{"file": tile_file_name(k), "tasks": [t.task_id for t in tile],
+             "objects": sum(len(t.members) for t in tile)} for k, tile in enumerate(tiles)]
+
+
+class RunDirectory:
+    """The run directory of a catalogue run: :meth:`open` resumes, :meth:`write_tile` adds.
 
     Parameters
     ----------
     path : str or os.PathLike
+        The directory; created (not its parents) when missing.
     run_fingerprint : str
         From :func:`fingerprint`.
+    tile_size : float or None
+        The tile grid's cell side, arcsec (None: the whole field is one tile); a directory
+        started with another tile size is refused, since its tiles are other sets of groups.
     """
 
-    def __init__(self, path: "str | os.PathLike[str]", run_fingerprint: str) -> None:
-        self.path = str(path)
+    def __init__(self, path: "str | os.PathLike[str]", run_fingerprint: str,
+                 tile_size: Optional[float]) -> None:
+        self.path = os.fspath(path)
         self.fingerprint = run_fingerprint
-        self._sink: Optional[TextIO] = None
+        self.tile_size = None if tile_size is None else float(tile_size)
         self._lock: Optional[int] = None
+        self._tiles: List[List[GroupTask]] = []
 
-    def resume(self, tasks: Sequence[GroupTask], object_ids: Sequence[int]) -> Done:
-        """The finished tasks among `tasks` (rows and chains by task id); the file is
-        rewritten without unusable lines, or started with a header when empty.
+    def _error(self, what: str) -> InvalidArgumentError:
+        return InvalidArgumentError(f"run_dir (--run-dir) {self.path}: {what}")
+
+    def manifest(self, tiles: Sequence[Sequence[GroupTask]], objects: int) -> Dict[str, Any]:
+        """The manifest of this run with `tiles` (its whole list, in order)."""
+        return {"lensmc_run": RUN_FORMAT_VERSION, "fingerprint": self.fingerprint,
+                "versions": {"lensmc": __version__, "flags": FLAGS_VERSION,
+                             "pipeline_flags": PIPELINE_FLAGS_VERSION},
+                "tile_grid": {"kind": "declination bands cut in right ascension",
+                              "tile_size_arcsec": self.tile_size},
+                "objects": int(objects), "tiles": _plan(tiles)}
+
+    def open(self, tiles: Sequence[Sequence[GroupTask]], object_ids: Sequence[int]) -> Done:
+        """Lock the directory, start or check its manifest, and read its finished tiles.
 
         Parameters
         ----------
-        tasks : sequence of GroupTask
-            The run's tasks.
+        tiles : sequence of sequences of GroupTask
+            Every tile of the run, in order (:func:`~.tiles.build_tiles` of all tasks).
         object_ids : sequence of int
-            The catalogue's ids (``catalogue["id"]``), to check each line's OBJECT_IDs.
+            The catalogue's ids (``catalogue["id"]``), to check the tiles' OBJECT_IDs.
+
+        Returns
+        -------
+        dict
+            Rows and chains by task id, of the tasks of every usable tile file.
 
         Raises
         ------
         InvalidArgumentError
-            If the file is not a checkpoint of this version or of this run, or another run
-            holds its lock.
+            If the path cannot be a run directory, the directory is of another run, format
+            or tile size, or another run holds its lock; the message names ``run_dir``
+            (``--run-dir``) and, for the tile size, ``tile_size`` (``--tile-size``).
         """
-        if self._lock is None:
-            self._lock = _lock(self.path)
+        self._tiles = [list(tile) for tile in tiles]
+        self._prepare()
         try:
-            done = self._read(tasks, object_ids)
+            expected = self.manifest(self._tiles, len(object_ids))
+            self._check_manifest(expected)
+            done: Done = {}
+            for k, tile in enumerate(self._tiles):
+                done.update(self._read_tile(k, tile, object_ids))
+            return done
         except BaseException:
             self.close()
             raise
-        if not done:
-            with open(self.path, "w") as handle:
-                handle.write(json.dumps({"lensmc_checkpoint": CHECKPOINT_VERSION,
-                                         "fingerprint": self.fingerprint}) + "\n")
-        return done
 
-    def _read(self, tasks: Sequence[GroupTask], object_ids: Sequence[int]) -> Done:
-        done: Done = {}
+    def _prepare(self) -> None:
+        """Create the directory if needed, lock it and remove temporary files of a killed
+        run (only the lock holder writes, so no temporary file is in use)."""
         path = self.path
-        with open(path, "rb") as handle:
-            lines = handle.read().split(b"\n")
-        if not lines[0].strip():
-            return done
+        if os.path.exists(path) and not os.path.isdir(path):
+            raise self._error("is not a directory (a run resumes from a run directory of "
+                              "tile files; a checkpoint file of an older lensmc cannot be "
+                              "used)")
+        parent = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(parent):
+            raise self._error(f"its parent directory {parent} does not exist")
         try:
-            header = json.loads(lines[0].decode("utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError):
-            header = {}
-        if not isinstance(header, dict) or header.get("lensmc_checkpoint") != CHECKPOINT_VERSION:
-            raise InvalidArgumentError(f"checkpoint {path}: not a lensmc checkpoint (version "
-                                       f"{CHECKPOINT_VERSION}); remove it or choose another file")
-        if header.get("fingerprint") != self.fingerprint:
-            raise InvalidArgumentError(f"checkpoint {path}: written for other inputs, settings "
-                                       f"or lensmc version; remove it to start again")
-        by_id = {t.task_id: t for t in tasks}
-        kept, dropped = [lines[0]], 0
-        for number, line in enumerate(lines[1:], start=2):
-            if not line.strip():
-                continue
-            problem, task, record = None, None, None
-            try:
-                record = json.loads(line.decode("utf-8"))
-                number_ = record.get("task") if isinstance(record, dict) else None
-                if isinstance(number_, int) and not isinstance(number_, bool):
-                    task = by_id.get(number_)
-                if task is None:
-                    problem = "no task of this run"
-            except UnicodeDecodeError:
-                problem = "bytes that are not UTF-8"
-            except json.JSONDecodeError:
-                problem = "not JSON (an interrupted write?)"
-            if problem is None:
-                problem = check_line(record, task,
-                                     [int(object_ids[m]) for m in task.members])
-            if problem is not None:
-                dropped += 1
-                log.warning("checkpoint %s: line %d is not usable (%s); its group is "
-                            "measured again", path, number, problem)
-                continue
-            if task.task_id not in done:
-                done[task.task_id] = (record["rows"],
-                                      {int(k): np.asarray(v, dtype=np.float64)
-                                       for k, v in record.get("chains", {}).items()})
-                kept.append(line)
-        if dropped:
-            self._rewrite(kept)
-        return done
-
-    def _rewrite(self, lines: Sequence[bytes]) -> None:
-        """Replace the file by `lines`, keeping the lock: the new file is locked before it
-        takes the name, so no other run can slip in between."""
-        directory = os.path.dirname(os.path.abspath(self.path))
-        descriptor, temporary = tempfile.mkstemp(prefix=".checkpoint.", dir=directory)
+            os.makedirs(path, exist_ok=True)
+            descriptor = os.open(os.path.join(path, _LOCK), os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as error:
+            raise self._error(f"cannot be created or written "
+                              f"({error.strerror or error})") from None
         try:
             fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            with os.fdopen(os.dup(descriptor), "wb") as handle:
-                handle.write(b"\n".join(lines) + b"\n")
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(temporary, self.path)
-        except BaseException:
+        except OSError:
             os.close(descriptor)
-            with contextlib.suppress(OSError):
-                os.unlink(temporary)
-            raise
-        if self._lock is not None:
-            os.close(self._lock)
+            raise self._error("in use by another run (it holds the directory's lock); wait "
+                              "for that run to finish or choose another run directory") from None
         self._lock = descriptor
+        for name in os.listdir(path):
+            if name.startswith(_TEMPORARY_PREFIX):
+                with contextlib.suppress(OSError):
+                    os.unlink(os.path.join(path, name))
 
-    def append(self, result: GroupResult) -> None:
-        """Record one finished task (flushed at once, so a killed run loses at most it)."""
-        if self._sink is None:
-            self._sink = open(self.path, "a", encoding="utf-8")
-        record: Dict[str, Any] = {"task": result.task_id,
-                                  "rows": [plain_row(r) for r in result.rows]}
-        if result.chains:
-            record["chains"] = {str(k): np.asarray(v).tolist() for k, v in result.chains.items()}
-        line = json.dumps(record) + "\n"
-        # SIGINT/SIGTERM wait until the whole line is on disk (lensmc.interrupts).
-        with interrupts.deferred():
+    def _check_manifest(self, expected: Dict[str, Any]) -> None:
+        manifest_path = os.path.join(self.path, MANIFEST)
+        if not os.path.exists(manifest_path):
+            strangers = sorted(n for n in os.listdir(self.path) if n != _LOCK)
+            if strangers:
+                raise self._error(f"has no {MANIFEST} but holds other files ({strangers[0]}, "
+                                  f"...): not a lensmc run directory; choose an empty or new "
+                                  f"directory")
+            text = json.dumps(expected, indent=1) + "\n"
+            with interrupts.deferred():
+                _write_atomically(self.path, MANIFEST, text.encode())
+            return
+        try:
+            with open(manifest_path, "rb") as handle:
+                manifest = json.loads(handle.read().decode("utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            manifest = None
+        if not isinstance(manifest, dict) or manifest.get("lensmc_run") != RUN_FORMAT_VERSION:
+            raise self._error(f"{MANIFEST} is not a lensmc run manifest (format version "
+                              f"{RUN_FORMAT_VERSION}); remove the directory or choose another")
+        if manifest.get("fingerprint") != self.fingerprint:
+            raise self._error(f"written for other inputs, settings or lensmc version "
+                              f"(versions {manifest.get('versions')!r}; the run's fingerprint "
+                              f"differs); choose another run directory or remove it to start "
+                              f"again")
+        grid = manifest.get("tile_grid")
+        size = grid.get("tile_size_arcsec") if isinstance(grid, dict) else "unknown"
+        if size != self.tile_size:
+            raise self._error(f"started with tile_size (--tile-size) {size} arcsec, this run "
+                              f"has {self.tile_size}; rerun with the same tile size or choose "
+                              f"another run directory")
+        if manifest.get("tiles") != expected["tiles"]:
+            raise self._error(f"{MANIFEST} lists other tiles than this run's; remove the "
+                              f"directory or choose another")
+
+    def _read_tile(self, index: int, tile: Sequence[GroupTask],
+                   object_ids: Sequence[int]) -> Done:
+        """The tasks of tile `index` from its file, or nothing if absent or not usable."""
+        name = tile_file_name(index)
+        path = os.path.join(self.path, name)
+        try:
+            with open(path, "rb") as handle:
+                data = handle.read()
+        except FileNotFoundError:
+            return {}
+        except OSError as error:
+            problem: Optional[str] = f"cannot be read ({error.strerror or error})"
+            data = b""
+        else:
+            problem = None
+        done: Done = {}
+        if problem is None:
+            problem = self._parse_tile(data, index, tile, object_ids, done)
+        if problem is not None:
+            log.warning("run directory %s: tile file %s is not usable (%s); its tile is "
+                        "measured again", self.path, name, problem)
+            return {}
+        return done
+
+    def _parse_tile(self, data: bytes, index: int, tile: Sequence[GroupTask],
+                    object_ids: Sequence[int], done: Done) -> Optional[str]:
+        """Fill `done` from the bytes of a tile file; returns what is wrong, or None."""
+        lines = [line for line in data.split(b"\n") if line.strip()]
+        records = []
+        for number, line in enumerate(lines, start=1):
             try:
-                self._sink.write(line)
-                self._sink.flush()
-            except OSError as error:
-                raise OutputWriteError(error.errno, f"cannot append to checkpoint "
-                                       f"{self.path}: {error.strerror or error}") from None
+                records.append(json.loads(line.decode("utf-8")))
+            except UnicodeDecodeError:
+                return f"line {number}: bytes that are not UTF-8"
+            except json.JSONDecodeError:
+                return f"line {number}: not JSON"
+        ids = [t.task_id for t in tile]
+        header = records[0] if records else None
+        if not (isinstance(header, dict) and header.get("lensmc_tile") == RUN_FORMAT_VERSION
+                and header.get("fingerprint") == self.fingerprint
+                and header.get("tile") == index and header.get("tasks") == ids):
+            return "line 1: not the header of this run's tile"
+        if len(records) != len(tile) + 1:
+            return f"{len(records) - 1} task lines for {len(tile)} tasks"
+        for number, (task, record) in enumerate(zip(tile, records[1:]), start=2):
+            if not isinstance(record, dict) or record.get("task") != task.task_id \
+                    or isinstance(record.get("task"), bool):
+                return f"line {number}: not task {task.task_id}"
+            problem = check_line(record, task, [int(object_ids[m]) for m in task.members])
+            if problem is not None:
+                return f"line {number}: {problem}"
+            done[task.task_id] = (record["rows"],
+                                  {int(k): np.asarray(v, dtype=np.float64)
+                                   for k, v in record.get("chains", {}).items()})
+        return None
+
+    def write_tile(self, index: int, results: Sequence[GroupResult]) -> None:
+        """Write tile `index` from its tasks' results, atomically (a signal waits for it).
+
+        Raises
+        ------
+        OutputWriteError
+            If the file cannot be written (the directory is left without it).
+        """
+        by_id = {r.task_id: r for r in results}
+        tile = self._tiles[index]
+        lines = [json.dumps({"lensmc_tile": RUN_FORMAT_VERSION,
+                             "fingerprint": self.fingerprint, "tile": index,
+                             "tasks": [t.task_id for t in tile]})]
+        for task in tile:
+            result = by_id[task.task_id]
+            record: Dict[str, Any] = {"task": task.task_id,
+                                      "rows": [plain_row(r) for r in result.rows]}
+            if result.chains:
+                record["chains"] = {str(k): np.asarray(v).tolist()
+                                    for k, v in result.chains.items()}
+            lines.append(json.dumps(record))
+        data = ("\n".join(lines) + "\n").encode()
+        # SIGINT/SIGTERM wait until the file has its name (lensmc.interrupts).
+        with interrupts.deferred():
+            _write_atomically(self.path, tile_file_name(index), data)
 
     def close(self) -> None:
-        """Close the file and release its lock (appending again reopens the file)."""
-        if self._sink is not None:
-            self._sink.close()
-            self._sink = None
+        """Release the directory's lock."""
         if self._lock is not None:
             os.close(self._lock)
             self._lock = None

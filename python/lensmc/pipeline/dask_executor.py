@@ -87,7 +87,10 @@ class DaskExecutor:
                               "flagged", [t.task_id for t in submitted[future.key]],
                               future.exception())
                     for task in submitted[future.key]:
-                        yield failed_result(self.inputs.catalogue, task)
+                        result = failed_result(self.inputs.catalogue, task)
+                        # Not measured: a run directory does not keep it (run.py).
+                        result.executor_failed = True
+                        yield result
                     continue
                 yield from future.result()
         finally:

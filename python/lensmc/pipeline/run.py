@@ -4,10 +4,11 @@ The work is split by friend-of-friend group (:mod:`.tasks`). Each group is measu
 pure function :func:`~.group_measurement.measure_group_task`, wherever it runs
 (:mod:`.executor`: in this process, a local pool of processes, or a Dask cluster), and its
 random stream is seeded from (seed, the group's first object id), so the catalogue is the
-same for any executor and number of workers. With a checkpoint file (:mod:`.checkpoint`),
-finished groups are appended as they complete and skipped when the run is started again,
-so an interrupted run resumes without losing or duplicating rows; the checkpoint records a
-fingerprint of the inputs, settings and versions and refuses to resume a different run.
+same for any executor and number of workers. With a run directory (:mod:`.checkpoint`),
+each sky tile is written to a file of its own once all its groups are measured, and
+skipped when the run is started again, so an interrupted run resumes without losing or
+duplicating rows; the directory's manifest records a fingerprint of the inputs, settings
+and versions, and the tile grid, and a different run is refused.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from ..errors import InvalidArgumentError
 from ..measure import MeasureConfig
 from ..rendering import TemplateBank
 from .catalogue import build_chain_table, build_table
-from .checkpoint import Checkpoint, fingerprint
+from .checkpoint import RunDirectory, fingerprint
 from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
 from .fits_windows import fingerprint_view
@@ -70,7 +71,8 @@ class PipelineConfig:
     tile_size : float or None
         Side of the sky tiles sent to the workers, arcsec (:mod:`.tiles`); None: the whole
         field is one tile. Decides only how the work is cut, never the rows, so it is
-        left out of the checkpoint's fingerprint.
+        left out of the run's fingerprint (a run directory records it apart, and is
+        resumed only with the same tile size).
     """
 
     r_friend: float = 1.0
@@ -161,14 +163,24 @@ tile_log = logging.getLogger("lensmc.tiles")
 
 
 class _TileLog:
-    """Counts a run's results by tile and worker; logs each tile as it completes."""
+    """Counts a run's results by tile and worker; logs each tile as it completes, and hands
+    its results to `store` (the run directory, if any) to be written.
 
-    def __init__(self, tiles):
-        self.tile_of = {t.task_id: k for k, tile in enumerate(tiles) for t in tile}
-        self.left = [len(tile) for tile in tiles]
-        self.stats = [{"objects": 0, "flagged": 0, "seconds": 0.0, "workers": set()}
-                      for _ in tiles]
-        self.first = [tile[0].task_id if tile else -1 for tile in tiles]
+    Parameters
+    ----------
+    tiles : list of (tile number, tasks)
+        The tiles being run, each with its number in the run's whole list of tiles.
+    store : RunDirectory or None
+    """
+
+    def __init__(self, tiles, store=None):
+        self.tile_of = {t.task_id: k for k, tile in tiles for t in tile}
+        self.left = {k: len(tile) for k, tile in tiles}
+        self.results = {k: [] for k, _ in tiles}
+        self.stats = {k: {"objects": 0, "flagged": 0, "seconds": 0.0, "workers": set()}
+                      for k, _ in tiles}
+        self.first = {k: tile[0].task_id if tile else -1 for k, tile in tiles}
+        self.store = store
         self.per_worker = {}
         self.start = time.perf_counter()
 
@@ -185,35 +197,45 @@ class _TileLog:
         stats["flagged"] += sum(1 for r in result.rows if int(r["FIT_FLAGS"]) != 0)
         stats["seconds"] += seconds
         stats["workers"].add(worker)
+        self.results[k].append(result)
         self.left[k] -= 1
-        if self.left[k] == 0 and tile_log.isEnabledFor(logging.INFO):
+        if self.left[k]:
+            return
+        results = self.results.pop(k)
+        # A tile whose worker failed (rows flagged by the executor, not measured) is not
+        # written: a rerun of the run directory measures it again.
+        failed = any(getattr(r, "executor_failed", False) for r in results)
+        if self.store is not None:
+            if failed:
+                log.warning("tile %d is not written to the run directory: its worker "
+                            "failed; rerun to measure it again", k)
+            else:
+                self.store.write_tile(k, results)
+        if tile_log.isEnabledFor(logging.INFO):
             tile_log.info("%s", json.dumps({
                 "event": "tile", "tile": k, "first_task": self.first[k],
                 "objects": stats["objects"], "flagged": stats["flagged"],
                 "measure_seconds": round(stats["seconds"], 4),
                 "elapsed_seconds": round(time.perf_counter() - self.start, 3),
-                "workers": sorted(stats["workers"])}))
+                "workers": sorted(stats["workers"]), "failed": failed,
+                "written": self.store is not None and not failed}))
 
 
-def _execute(executor, todo, done, store, bar, tiles):
-    """Run the tiles `todo`, recording each result in `done` (and the checkpoint) once, as
-    it comes back, and in `tiles` (a :class:`_TileLog`); returns the number of objects
-    measured."""
+def _execute(executor, todo, done, bar, tiles):
+    """Run the tiles `todo`, recording each result in `done` once, as it comes back, and in
+    `tiles` (a :class:`_TileLog`, which writes finished tiles to the run directory);
+    returns the number of objects measured."""
     measured = 0
     try:
         for result in executor.run(todo):
             if result.task_id in done:  # a tile rerun after a lost worker: recorded once
                 continue
             done[result.task_id] = (result.rows, result.chains)
-            if store:
-                store.append(result)
             measured += len(result.rows)
             tiles.add(result)
             bar.update(result)
     finally:
         bar.close()
-        if store:
-            store.close()
     return measured
 
 
@@ -221,7 +243,7 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
                       catalogue: Any, measure_config: Optional[MeasureConfig] = None,
                       config: Optional[PipelineConfig] = None, workers: int = 1,
                       bank: Optional[TemplateBank] = None,
-                      checkpoint: Optional[Union[str, os.PathLike]] = None,
+                      run_dir: Optional[Union[str, os.PathLike]] = None,
                       progress: bool = True, return_chains: bool = False,
                       client: Any = None,
                       threads: int = 1) -> Union[Table, Tuple[Table, Table]]:
@@ -242,8 +264,10 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
         see :data:`~.executor.START_METHOD`); results do not depend on it.
     bank : TemplateBank, optional
         Used as is in this process; other processes rebuild it from its configuration.
-    checkpoint : path, optional
-        JSON-lines file of finished groups: appended to, and read to resume.
+    run_dir : path, optional
+        Run directory (:mod:`.checkpoint`): each finished sky tile is written there as a
+        file of its own, and a run started again on it skips the tiles it holds. A
+        directory of another run (inputs, settings, versions or tile size) is refused.
     progress : bool
         Show a progress bar over objects, and the run's summary at the end.
     return_chains : bool
@@ -278,21 +302,30 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
                 "measure": measure_config_to_dict(measure_config)}
     bank = bank or TemplateBank()
 
+    tiles = build_tiles(tasks, cat, config.tile_size)
     done, store, key = {}, None, None
-    if checkpoint:
+    if run_dir is not None:
         key = fingerprint([fingerprint_view(e) for e in exposures], psfs, cat, settings)
-        store = Checkpoint(checkpoint, key)
-        done = store.resume(tasks, cat["id"])
-    todo = build_tiles([t for t in tasks if t.task_id not in done], cat, config.tile_size)
+        store = RunDirectory(run_dir, key, config.tile_size)
+        done = store.open(tiles, cat["id"])
+    # A tile file holds all of its tile's tasks or none: a tile is done or to measure whole.
+    numbered = [(k, tile) for k, tile in enumerate(tiles)
+                if any(t.task_id not in done for t in tile)]
+    todo = [tile for _, tile in numbered]
     # The workers' key: the fingerprint when there is one, else any name unique to the run.
     inputs = RunInputs(key=key or uuid.uuid4().hex, exposures=exposures, psfs=psfs,
                        catalogue=cat, config=config, measure_config=settings["measure"],
                        bank=bank_parameters(bank), zero_point=zero_point)
-    executor, name = _executor(inputs, bank, todo, workers, threads, client)
-    start = time.perf_counter()
-    bar = Progress(len(cat["id"]), sum(len(rows) for rows, _ in done.values()), progress, name)
-    tile_stats = _TileLog(todo)
-    measured = _execute(executor, todo, done, store, bar, tile_stats)
+    try:
+        executor, name = _executor(inputs, bank, todo, workers, threads, client)
+        start = time.perf_counter()
+        bar = Progress(len(cat["id"]), sum(len(rows) for rows, _ in done.values()), progress,
+                       name)
+        tile_stats = _TileLog(numbered, store)
+        measured = _execute(executor, todo, done, bar, tile_stats)
+    finally:
+        if store is not None:
+            store.close()
 
     by_id, chains = {}, {}
     for rows, task_chains in done.values():

@@ -1,5 +1,6 @@
 """Regenerate the fuzz corpus: a small exposure (with and without a weight extension), a
-PSF and a checkpoint of three groups. Run from this directory; the files are committed."""
+PSF, and a run directory's manifest and tile file of one tile of three groups. Run from
+this directory; the files are committed."""
 
 import json
 
@@ -32,12 +33,20 @@ def psf(name):
         name, overwrite=True)
 
 
-def checkpoint(name):
-    from lensmc.record import empty_row
-    from lensmc.pipeline.rows import plain_row
+#: The run of the tile corpus: its fingerprint, and three tasks (the second a pair) of
+#: objects 10..13 in one tile (fuzz_loaders.py uses the same).
+FINGERPRINT = "0" * 64
+MEMBERS = ((0, [10], 0), (1, [11, 12], 1), (2, [13], 2))
 
-    lines = [json.dumps({"lensmc_checkpoint": 3, "fingerprint": "0" * 64})]
-    for task, members, group in ((0, [10], 0), (1, [11, 12], 1), (2, [13], 2)):
+
+def tile(name):
+    from lensmc.pipeline.checkpoint import RUN_FORMAT_VERSION
+    from lensmc.pipeline.rows import plain_row
+    from lensmc.record import empty_row
+
+    lines = [json.dumps({"lensmc_tile": RUN_FORMAT_VERSION, "fingerprint": FINGERPRINT,
+                         "tile": 0, "tasks": [0, 1, 2]})]
+    for task, members, group in MEMBERS:
         rows = [plain_row(empty_row(m, group, len(members))) for m in members]
         record = {"task": task, "rows": rows}
         if task == 1:
@@ -47,9 +56,20 @@ def checkpoint(name):
         handle.write("\n".join(lines) + "\n")
 
 
+def manifest(name):
+    from lensmc.pipeline.checkpoint import RunDirectory
+    from lensmc.pipeline.tasks import GroupTask
+
+    tasks = [GroupTask(0, 0, 1, (0,)), GroupTask(1, 1, 2, (1, 2)), GroupTask(2, 2, 1, (3,))]
+    with open(name, "w") as handle:
+        json.dump(RunDirectory(".", FINGERPRINT, None).manifest([tasks], 4), handle, indent=1)
+        handle.write("\n")
+
+
 if __name__ == "__main__":
     # psf_with_naxis_1e20.fits is not made here: it is a finding of the fuzzer, kept.
     exposure("exposure_plain.fits")
     exposure("exposure_with_extension.fits", extension=True)
     psf("psf_oversampled.fits")
-    checkpoint("checkpoint_three_groups.ckpt")
+    tile("tile_three_groups.jsonl")
+    manifest("manifest_one_tile.json")
