@@ -24,9 +24,14 @@ measured get a flag in FIT_FLAGS and a row.
 
 An ``--image`` may be a multi-extension file with one image HDU per detector, each with its
 own WCS: its ``--weight``/``--rms``/``--mask``/``--good-mask``/``--segmentation`` files then
-have the same HDU layout (matched by EXTNAME, else by order) and its ``--psf`` holds one PSF
-for all detectors or one per detector. Such exposures need ``--catalog`` (RA/DEC);
-neighbours are masked only through given segmentation maps. Exposures are read by windows,
+have the same HDU layout (matched by EXTNAME, else by order). Its ``--psf`` is a FITS PSF
+image file with one PSF for all detectors or one per detector (same matching), a PIFF model
+whose chips are the detectors, or ``--psf`` is given once per detector of every image (any
+model file: PSFEx, PIFF, grid or image, each in its detector's pixels). Without ``--catalog``, such exposures are detected
+one detector at a time (each with its own WCS) and the detections merged into one sky
+catalogue, an object seen on several detectors or exposures kept once
+(:mod:`lensmc.pipeline.detector_detection`); neighbours are masked only through given
+segmentation maps. Exposures are read by windows,
 never whole, when nothing needs the whole image: a multi-extension image, or a catalogue
 with ``--segmentation`` maps or ``--no-segmentation``.
 """
@@ -59,8 +64,10 @@ def add_measure_parser(subparsers):
     inputs.add_argument("--psf", action="append", required=True, metavar="FITS",
                         help="PSF: an oversampled FITS image (header OVERSAMP, optional "
                              "PSFCX/PSFCY), a FITS PSF grid, a PSFEx .psf or a PIFF file "
-                             "(the type is read from the file); once for all exposures or "
-                             "once per --image")
+                             "(the type is read from the file); once for all exposures, "
+                             "once per --image, or once per detector of every --image; a "
+                             "multi-extension PSF image or a multi-chip PIFF file follows "
+                             "a multi-extension --image's detectors")
     inputs.add_argument("--weight", action="append", metavar="FITS",
                         help="inverse-variance map (ADU^-2) per --image")
     inputs.add_argument("--rms", action="append", metavar="FITS",
@@ -218,8 +225,13 @@ def run_measure(args):
         for path in paths:
             check_input_file(path, option)
     if len(args.psf) not in (1, n):
-        raise InvalidArgumentError(f"--psf: give one for all exposures or one per --image "
-                                   f"({n}), got {len(args.psf)}")
+        from .pipeline.detectors import detector_count
+
+        detectors = sum(detector_count(path) for path in args.image)
+        if len(args.psf) != detectors:
+            raise InvalidArgumentError(f"--psf: give one for all exposures, one per --image "
+                                       f"({n}) or one per detector ({detectors}), got "
+                                       f"{len(args.psf)}")
     if args.catalog:
         check_input_file(args.catalog, "--catalog")
     if args.workers < 1:
@@ -377,7 +389,8 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
     given_segmentation = all(s is not None for s in p["segmentations"])
     if any(detector_count(path) > 1 for path in args.image) or (
             args.catalog and (args.no_segmentation or given_segmentation)):
-        return _measure_detectors(args, format, measure_config, config, client, p, start)
+        return _measure_detectors(args, format, measure_config, config, detection, client, p,
+                                  start)
     exposures = [load_exposure(args.image[k], weight=p["weights"][k], rms=p["rms"][k],
                                mask=p["masks"][k], good_mask=p["good"][k],
                                segmentation=p["segmentations"][k], gain=p["gains"][k],
@@ -398,35 +411,53 @@ def _load_and_measure(args, format, measure_config, config, detection, client, p
         else:
             catalogue, exposures = detect_and_segment(exposures, detection)
         print(f"lensmc measure: detected {len(catalogue)} objects", file=sys.stderr)
-        if args.detections:
-            from .output_files import atomic_output
-
-            with atomic_output(args.detections) as temporary:
-                catalogue.write(temporary, format="fits", overwrite=True)
+        _write_detections(args, catalogue)
     return _measure_and_write(args, format, exposures, psfs, catalogue, measure_config,
                               config, client, start)
 
 
-def _measure_detectors(args, format, measure_config, config, client, p, start):
+def _measure_detectors(args, format, measure_config, config, detection, client, p, start):
     """The run on inputs read by windows: every detector (image HDU) of every image is an
-    input, its maps and PSFs in the image's layout (a single image is one detector)."""
-    from .pipeline.detectors import open_exposure_file, open_psf_file
+    input, its maps and PSFs in the image's layout (a single image is one detector).
+    Without a catalogue, the objects are detected detector by detector."""
+    from .pipeline.detectors import detector_psfs, open_exposure_file
 
-    if not args.catalog:
-        raise InvalidArgumentError("--catalog: a multi-extension --image needs a catalogue "
-                                   "(detection runs on single images)")
     exposures, psfs = [], []
+    # --psf: one file for all images, one per image, or one per detector of every image.
+    per_detector = len(args.psf) not in (1, len(args.image))
+    first = 0
     for k, path in enumerate(args.image):
         detectors = open_exposure_file(
             path, weight=p["weights"][k], rms=p["rms"][k], mask=p["masks"][k],
             good_mask=p["good"][k], segmentation=p["segmentations"][k], gain=p["gains"][k],
             exposure_time=p["times"][k], zero_point=p["zero_points"][k], bias=p["biases"][k])
-        j = k if len(args.psf) == len(args.image) else 0
-        psfs += open_psf_file(args.psf[j], len(detectors), oversampling=p["oversampling"][j],
-                              image=str(path))
+        if per_detector:
+            chosen = list(range(first, first + len(detectors)))
+            first += len(detectors)
+        else:
+            chosen = [k if len(args.psf) == len(args.image) else 0]
+        psfs += detector_psfs([args.psf[j] for j in chosen], path,
+                              [p["oversampling"][j] for j in chosen])
         exposures += detectors
-    return _measure_and_write(args, format, exposures, psfs, args.catalog, measure_config,
+    catalogue = args.catalog
+    if not catalogue:
+        from .pipeline.detector_detection import detect_detectors
+
+        catalogue = detect_detectors(exposures, detection)
+        print(f"lensmc measure: detected {len(catalogue)} objects on {len(exposures)} "
+              f"detector(s)", file=sys.stderr)
+        _write_detections(args, catalogue)
+    return _measure_and_write(args, format, exposures, psfs, catalogue, measure_config,
                               config, client, start)
+
+
+def _write_detections(args, catalogue):
+    """Keep the detection catalogue in --detections, if given (written atomically)."""
+    if args.detections:
+        from .output_files import atomic_output
+
+        with atomic_output(args.detections) as temporary:
+            catalogue.write(temporary, format="fits", overwrite=True)
 
 
 def _measure_and_write(args, format, exposures, psfs, catalogue, measure_config, config,

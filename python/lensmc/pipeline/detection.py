@@ -62,7 +62,11 @@ class DetectionConfig:
     background_box, background_filter : int
         Mesh size (pixels) and median-filter size (meshes) of the background [bw/bh, fw/fh].
     image : {"coadd", "first"}
-        Detect on the coadd of all exposures or on the first exposure alone.
+        Detect on the coadd of all exposures or on the first exposure alone (exposures
+        given as detectors are detected one detector at a time instead: :mod:`.detector_detection`).
+    match_radius : float
+        Detections on different detectors or exposures closer than this (arcsec) are one
+        object (:func:`~.detector_detection.detect_detectors`).
     """
 
     threshold: float = 1.5
@@ -76,6 +80,7 @@ class DetectionConfig:
     background_box: int = 64
     background_filter: int = 3
     image: str = "coadd"
+    match_radius: float = 0.3
 
     def validate(self):
         def require(ok, name, message):
@@ -98,6 +103,8 @@ class DetectionConfig:
         require(self.image in ("coadd", "first"), "image", "must be 'coadd' or 'first'")
         require(self.filter_type in ("conv", "matched"), "filter_type",
                 "must be 'conv' or 'matched'")
+        require(np.isfinite(self.match_radius) and self.match_radius > 0, "match_radius",
+                "must be positive (arcsec)")
 
 
 @dataclass

@@ -10,16 +10,18 @@ detector is flagged OFF_IMAGE, and near an edge the stamp holds the pixels that 
 
 Weights (or rms), masks, good-pixel masks and segmentation maps follow the image's HDU
 layout: matched by EXTNAME when every image HDU has one, else by order. :func:`open_psf_file`
-reads one PSF for every detector, or one per detector in the same layout. A layout that
-does not match (another number of detectors, an EXTNAME missing, another shape) is an
-:class:`~lensmc.errors.InvalidArgumentError` naming the file and the HDU.
+reads one PSF image for every detector, or one per detector in the same layout;
+:func:`detector_psfs` also takes a PIFF model whose chips are the detectors, or one model
+file (PSFEx, PIFF, grid, image) per detector, each evaluated in its detector's pixels. A
+layout that does not match (another number of detectors, an EXTNAME missing, another shape)
+is an :class:`~lensmc.errors.InvalidArgumentError` naming the file and the HDU.
 """
 
 from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import Any, List, Optional, Sequence, Tuple
 
 import numpy as np
 from astropy.io import fits
@@ -29,9 +31,10 @@ from ..errors import InvalidArgumentError
 from .fits_files import open_fits
 from .fits_windows import FitsWindow, MaskUnion
 from .inputs import ZERO_POINT_KEYS, ExposureInput, PSFInput, _header_number
+from .psf_models import PSFModel
 
-__all__ = ["Detector", "image_layout", "open_exposure_file", "open_psf_file",
-           "detector_count"]
+__all__ = ["Detector", "DetectorPSF", "image_layout", "open_exposure_file", "open_psf_file",
+           "detector_psfs", "detector_count"]
 
 
 @dataclass(frozen=True)
@@ -162,24 +165,56 @@ def open_exposure_file(path: str, weight: Optional[str] = None, rms: Optional[st
     return exposures
 
 
-def open_psf_file(path: str, detectors: int, oversampling: Optional[int] = None,
-                  image: str = "") -> List[PSFInput]:
-    """The PSFs of a file's detectors: one image HDU for all, or one per detector.
+def _psf_hdus(path: str, layout: Sequence[Detector], image: str) -> List[Detector]:
+    """The PSF HDUs of `path` for the detectors of `layout`: one for all, else one per
+    detector matched by EXTNAME (when both sides name every HDU) or by order."""
+    theirs = image_layout(path, "--psf")
+    if len(theirs) == 1:
+        return theirs * len(layout)
+    if len(theirs) != len(layout):
+        raise InvalidArgumentError(f"--psf {path}: {len(theirs)} image HDU(s); give one PSF "
+                                   f"or one per detector ({len(layout)}) of {image}")
+    if all(d.name for d in layout) and all(d.name for d in theirs):
+        names = {d.name: d for d in theirs}
+        for d in layout:
+            if d.name not in names:
+                raise InvalidArgumentError(f"--psf {path}: no image HDU with EXTNAME "
+                                           f"{d.name!r} (detector {d.label()} of {image})")
+        return [names[d.name] for d in layout]
+    return list(theirs)
+
+
+def open_psf_file(path: str, detectors: "int | Sequence[Detector]",
+                  oversampling: Optional[int] = None, image: str = "") -> List[PSFInput]:
+    """The PSF images of a file's detectors: one image HDU for all, or one per detector.
+
+    Parameters
+    ----------
+    path : str
+    detectors : int or sequence of Detector
+        The image's detectors (:func:`image_layout`), to match the PSF HDUs by EXTNAME when
+        both files name every HDU, else by order; or only their number (by order).
+    oversampling : int, optional
+        Overrides each HDU's OVERSAMP.
+    image : str
+        The image file, named in messages.
 
     Raises
     ------
     InvalidArgumentError
-        If the file has neither one nor `detectors` image HDUs (naming the file).
+        If the file has neither one nor one image HDU per detector, or lacks a detector's
+        EXTNAME (naming the file and the HDU).
     """
-    layout = image_layout(str(path), "--psf")
-    if len(layout) not in (1, detectors):
-        raise InvalidArgumentError(f"--psf {path}: {len(layout)} image HDU(s); give one PSF "
-                                   f"or one per detector ({detectors}) of {image}")
-    psfs = []
+    layout = (list(detectors) if not isinstance(detectors, int)
+              else [Detector(k, "", (0, 0)) for k in range(detectors)])
+    chosen = _psf_hdus(str(path), layout, image)
+    psfs: dict = {}
     with open_fits(str(path), "--psf") as hdus:
-        for d in layout:
+        for d in chosen:
+            if d.index in psfs:
+                continue
             header = hdus[d.index].header
-            label = f"{path}[{d.name or d.index}]" if len(layout) > 1 else str(path)
+            label = f"{path}[{d.name or d.index}]" if len(set(chosen)) > 1 else str(path)
             factor = _header_number(header, ("OVERSAMP",), oversampling,
                                     f"{label}: PSF oversampling")
             if not np.isfinite(factor) or factor != int(factor) or factor < 1:
@@ -188,11 +223,102 @@ def open_psf_file(path: str, detectors: int, oversampling: Optional[int] = None,
             centre = None
             if "PSFCX" in header and "PSFCY" in header:
                 centre = (float(header["PSFCX"]), float(header["PSFCY"]))
-            psfs.append(PSFInput(image=np.array(hdus[d.index].data, dtype=np.float64),
-                                 oversampling=int(factor), centre=centre, name=label))
-    return psfs * detectors if len(psfs) == 1 else psfs
+            psfs[d.index] = PSFInput(image=np.array(hdus[d.index].data, dtype=np.float64),
+                                     oversampling=int(factor), centre=centre, name=label)
+    return [psfs[d.index] for d in chosen]
+
+
+def detector_psfs(paths: Sequence[str], image: str, oversampling: Sequence[Optional[int]]
+                  ) -> List[Any]:
+    """The PSF of every detector of the image file `image`, from its ``--psf`` files.
+
+    Parameters
+    ----------
+    paths : sequence of str
+        One file for the image: a FITS PSF image file (one HDU for all detectors, or one
+        per detector, matched by EXTNAME or order: :func:`open_psf_file`), a PIFF file
+        whose chips are the detectors (in order), or, for a single detector, any model
+        file (:func:`~.psf_models.load_psf_model`); or one file of any kind per detector,
+        in HDU order.
+    image : str
+    oversampling : sequence of int or None
+        One per path (the ``--oversampling`` of each).
+
+    Returns
+    -------
+    list
+        One PSFInput or PSFModel per detector.
+
+    Raises
+    ------
+    InvalidArgumentError
+        When the files do not match the image's detectors (naming the file and the HDU).
+    """
+    from .psf_models import PIFFModel, _kind, load_psf_model
+
+    layout = image_layout(str(image))
+    if len(paths) == len(layout) and len(paths) > 1:
+        return [load_psf_model(p, oversampling=o) for p, o in zip(paths, oversampling)]
+    if len(paths) != 1:
+        raise InvalidArgumentError(f"--psf: give one file for {image} or one per detector "
+                                   f"({len(layout)}), got {len(paths)}")
+    [path], [factor] = paths, oversampling
+    kind = _kind(path)
+    if kind == "image":
+        return open_psf_file(path, layout, oversampling=factor, image=str(image))
+    model = load_psf_model(path, oversampling=factor)
+    if len(layout) == 1:
+        return [model]
+    if isinstance(model, PIFFModel):
+        chips = model.chips()
+        if len(chips) != len(layout):
+            raise InvalidArgumentError(f"--psf {path}: a PIFF model of {len(chips)} chip(s); "
+                                       f"{image} has {len(layout)} detectors "
+                                       f"({layout[min(len(chips), len(layout) - 1)].label()} "
+                                       f"has no chip)")
+        return [DetectorPSF(model, chip, f"{path}[chip {chip}]") for chip in chips]
+    raise InvalidArgumentError(f"--psf {path}: a {kind} model describes one detector, and "
+                               f"{image} has {len(layout)}; give one --psf file per detector "
+                               f"(in HDU order) or a multi-extension PSF image file")
 
 
 def detector_count(path: str) -> int:
     """How many detectors (2-D image HDUs) the FITS file `path` holds."""
     return len(image_layout(str(path)))
+
+
+class DetectorPSF(PSFModel):
+    """One detector (chip) of a multi-detector PSF model, as a model of its own.
+
+    The measurement asks each exposure's PSF at a position of that exposure's pixels; a
+    detector is an exposure of the run, so this view answers with `model` evaluated on
+    `detector` (a PIFF chipnum).
+
+    Parameters
+    ----------
+    model : PSFModel
+    detector : int
+        The chip passed to `model`.
+    name : str
+    """
+
+    def __init__(self, model: PSFModel, detector: int, name: str) -> None:
+        self.model, self.detector, self.name = model, detector, name
+        self.oversampling = model.oversampling
+        self.pixel_response = model.pixel_response
+
+    @property
+    def native_oversampling(self) -> Optional[float]:
+        return self.model.native_oversampling
+
+    def valid(self, x: float, y: float, detector: Optional[int] = None) -> bool:
+        return self.model.valid(x, y, self.detector)
+
+    def _evaluate(self, x: float, y: float, detector: Optional[int]) -> np.ndarray:
+        return self.model._evaluate(x, y, self.detector)
+
+    def reference_position(self) -> Tuple[float, float]:
+        return self.model.reference_position()
+
+    def sample_positions(self) -> np.ndarray:
+        return self.model.sample_positions()

@@ -480,6 +480,10 @@ class PIFFModel(_BoxModel):
                                            f"({error})") from None
         return self._loaded
 
+    def chips(self) -> list:
+        """The model's chip numbers (detectors), sorted."""
+        return sorted(getattr(self._piff(), "wcs", {}) or {})
+
     @staticmethod
     def _chip(detector, psf):
         chips = list(getattr(psf, "wcs", {}) or {})
