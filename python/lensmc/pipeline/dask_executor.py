@@ -16,14 +16,11 @@ from typing import Any, Iterator, List, Optional, Sequence
 
 from distributed import WorkerPlugin, as_completed, get_worker
 
-from .executor import RunInputs, measure_batch
+from .executor import RETRIES, RunInputs, measure_batch
 from .group_measurement import GroupResult, WorkerContext, failed_result
 from .tasks import GroupTask
 
-__all__ = ["DaskExecutor"]
-
-#: Times a failed tile is run again before its objects are flagged.
-RETRIES = 2
+__all__ = ["DaskExecutor", "RETRIES"]
 
 log = logging.getLogger(__name__)
 

@@ -10,7 +10,9 @@ numbers. Nothing relies on fork: the local pool starts its workers from a clean 
 - :class:`InProcessExecutor`: the caller's process, with the caller's objects.
 - :class:`ThreadExecutor`: ``threads`` threads of the caller's process, sharing its context.
 - :class:`LocalPoolExecutor`: ``workers`` local processes; the pool's initializer builds
-  each worker's context once.
+  each worker's context once. A tile that raises, or whose worker process dies, is run
+  again (:data:`RETRIES` times), then its objects come back flagged MEASUREMENT_ERROR, as
+  on a Dask cluster.
 - :class:`~.dask_executor.DaskExecutor`: a ``distributed.Client`` (in its own module, so
   that Dask is imported only when used).
 
@@ -30,6 +32,7 @@ import os
 import signal
 import socket
 import time
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
 
@@ -38,7 +41,7 @@ import numpy as np
 from ..errors import InvalidArgumentError
 from ..rendering import TemplateBank
 from .fits_windows import release_windows
-from .group_measurement import GroupResult, WorkerContext, measure_group_task
+from .group_measurement import GroupResult, WorkerContext, failed_result, measure_group_task
 from .inputs import ExposureInput, PSFInput
 from .tasks import GroupTask
 
@@ -52,6 +55,9 @@ log = logging.getLogger(__name__)
 
 #: Seconds to wait for a scheduler before giving up.
 CONNECT_TIMEOUT = 10.0
+#: Times a failed tile is run again on the local pool before its objects are flagged (as
+#: on a Dask cluster: :data:`.dask_executor.RETRIES`).
+RETRIES = 2
 #: How the local pool starts its workers. Both start from a clean interpreter and get the
 #: run only from the initializer's argument; "forkserver" forks them from a server process
 #: that has imported lensmc once, so a pool starts in a fraction of a second after the
@@ -185,6 +191,16 @@ def _pool_batch(key: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
     return measure_batch(_POOL_WORKER[key], tasks)
 
 
+def _end_survivors(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """End the workers left in a broken pool. Python 3.11's pool joins them without
+    stopping them first, and an idle worker of a forkserver pool never returns: the run
+    would hang on the pool's shutdown. (The pool keeps its processes in ``_processes``.)"""
+    processes = getattr(pool, "_processes", None) or {}
+    for process in list(processes.values()):
+        if process.is_alive():
+            process.kill()
+
+
 class LocalPoolExecutor:
     """Run the tasks on `workers` local processes, started from a clean interpreter.
 
@@ -209,23 +225,82 @@ class LocalPoolExecutor:
         self.workers = workers
         self.start_method = start_method
 
-    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
-        """Yield each task's result as its tile finishes."""
+    def _pool(self) -> concurrent.futures.ProcessPoolExecutor:
         context = multiprocessing.get_context(self.start_method)
         if self.start_method == "forkserver":
             # Imported once by the server, not by every worker (only the first server
             # start of the process reads this).
             context.set_forkserver_preload(["lensmc.pipeline.executor"])
-        with concurrent.futures.ProcessPoolExecutor(
-                self.workers, mp_context=context, initializer=_start_pool_worker,
-                initargs=(self.inputs,)) as pool:
-            futures = [pool.submit(_pool_batch, self.inputs.key, list(tile)) for tile in tiles]
-            try:
-                for future in concurrent.futures.as_completed(futures):
-                    yield from future.result()
-            finally:
-                for future in futures:
-                    future.cancel()
+        return concurrent.futures.ProcessPoolExecutor(
+            self.workers, mp_context=context, initializer=_start_pool_worker,
+            initargs=(self.inputs,))
+
+    def _flagged(self, tile: Sequence[GroupTask], error: BaseException) -> List[GroupResult]:
+        log.error("tasks %s failed %d times (%s: %s); their objects are flagged",
+                  [t.task_id for t in tile], RETRIES + 1, type(error).__name__, error)
+        results = []
+        for task in tile:
+            result = failed_result(self.inputs.catalogue, task)
+            result.executor_failed = True  # not measured: a run directory does not keep it
+            results.append(result)
+        return results
+
+    def run(self, tiles: Sequence[Sequence[GroupTask]]) -> Iterator[GroupResult]:
+        """Yield each task's result as its tile finishes.
+
+        A tile that raises is run again, up to :data:`RETRIES` times, then its objects come
+        back flagged MEASUREMENT_ERROR. A worker process that dies breaks the pool: the
+        tiles it had not finished are run again on a new pool (each counting an attempt).
+        """
+        queue = [(list(tile), 0) for tile in tiles]
+        while queue:
+            lost: List[Any] = []
+            with self._pool() as pool:
+                running: Dict[Any, Any] = {}
+
+                def submit(tile: List[GroupTask], tries: int) -> None:
+                    try:
+                        running[pool.submit(_pool_batch, self.inputs.key, tile)] = (tile, tries)
+                    except BrokenProcessPool as error:  # broken meanwhile: never started
+                        lost.append((tile, tries, error))
+
+                for tile, tries in queue:
+                    submit(tile, tries)
+                queue = []
+                try:
+                    while running:
+                        finished, _ = concurrent.futures.wait(
+                            running, return_when=concurrent.futures.FIRST_COMPLETED)
+                        for future in finished:
+                            tile, tries = running.pop(future)
+                            try:
+                                results = future.result()
+                            except BrokenProcessPool as error:
+                                lost.append((tile, tries + 1, error))
+                                _end_survivors(pool)
+                                continue
+                            except Exception as error:
+                                if tries < RETRIES:
+                                    log.warning("tasks %s raised (%s); run again",
+                                                [t.task_id for t in tile], error)
+                                    submit(tile, tries + 1)
+                                else:
+                                    yield from self._flagged(tile, error)
+                                continue
+                            yield from results
+                finally:
+                    for future in running:
+                        future.cancel()
+                    if lost:
+                        _end_survivors(pool)
+            for tile, tries, error in lost:
+                if tries <= RETRIES:
+                    queue.append((tile, tries))
+                else:
+                    yield from self._flagged(tile, error)
+            if queue:
+                log.warning("a worker process died; %d tile(s) run again on a new pool",
+                            len(queue))
 
 
 def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
