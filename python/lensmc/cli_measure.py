@@ -27,13 +27,13 @@ own WCS: its ``--weight``/``--rms``/``--mask``/``--good-mask``/``--segmentation`
 have the same HDU layout (matched by EXTNAME, else by order). Its ``--psf`` is a FITS PSF
 image file with one PSF for all detectors or one per detector (same matching), a PIFF model
 whose chips are the detectors, or ``--psf`` is given once per detector of every image (any
-model file: PSFEx, PIFF, grid or image, each in its detector's pixels). Without ``--catalog``, such exposures are detected
-one detector at a time (each with its own WCS) and the detections merged into one sky
-catalogue, an object seen on several detectors or exposures kept once
-(:mod:`lensmc.pipeline.detector_detection`); neighbours are masked only through given
-segmentation maps. Exposures are read by windows,
-never whole, when nothing needs the whole image: a multi-extension image, or a catalogue
-with ``--segmentation`` maps or ``--no-segmentation``.
+model file: PSFEx, PIFF, grid or image, each in its detector's pixels). Without
+``--catalog``, such exposures are detected one detector at a time (each with its own WCS)
+and the detections merged into one sky catalogue, an object seen on several detectors or
+exposures kept once (:mod:`lensmc.pipeline.detector_detection`); neighbours are masked
+only through given segmentation maps. Exposures are read by windows, never whole, when
+nothing needs the whole image: a multi-extension image, or a catalogue with
+``--segmentation`` maps or ``--no-segmentation``.
 """
 
 import argparse

@@ -3,7 +3,7 @@
 Every config class (:class:`~lensmc.MeasureConfig` and its parts ``prior``, ``optimiser`` and
 ``sampler``) lists its fields in ``FIELDS``, a tuple of ``(name, kind, docstring)`` taken from
 the C++ ``for_each_field`` schema. :func:`config_to_dict` and :func:`config_from_dict` walk
-that schema, so the CONFIG header of a catalogue, the checkpoint fingerprint and any saved
+that schema, so the CONFIG header of a catalogue, the run fingerprint and any saved
 configuration cover every field, and a field added in C++ appears here without a change.
 """
 

@@ -2,8 +2,8 @@
 silent kill, never in the middle of a write that must be whole.
 
 The command line installs :func:`handlers` around a command; code that writes something
-which must not be torn (a checkpoint line) runs it inside :func:`deferred`, and a signal
-that arrives meanwhile is raised as soon as the block ends.
+which must not be torn (a run directory's tile file) runs it inside :func:`deferred`, and a
+signal that arrives meanwhile is raised as soon as the block ends.
 """
 
 from __future__ import annotations

@@ -1,11 +1,12 @@
-"""SEP detection on detector (multi-extension) exposures (:mod:`lensmc.pipeline.detector_detection`).
+"""SEP detection on detector (multi-extension) exposures
+(:mod:`lensmc.pipeline.detector_detection`).
 
 A simulated 4 x 4 grid field on two sub-pixel-dithered exposures, each cut into 2 x 2
 detectors with 12-pixel gaps (as in ``test_pipeline_detectors.py``): detection runs on each
 of the 8 detectors with its own WCS, and the merged catalogue must hold every object away
 from the gaps exactly once (seen on both exposures, so merged from 2 detections), at the
-position the whole image gives (to half a pixel), and nothing twice. ``lensmc measure`` on the two MEFs without
-``--catalog`` detects that way and measures every detection.
+position the whole image gives (to half a pixel), and nothing twice. ``lensmc measure`` on
+the two MEFs without ``--catalog`` detects that way and measures every detection.
 """
 
 import numpy as np

@@ -9,9 +9,9 @@ them to the workers (:mod:`.tiles`), exposures read by windows from (multi-exten
 files (:mod:`.fits_windows`, :mod:`.detectors`), the measurement of one group
 from an explicit worker context (:mod:`.group_measurement`), rows (:mod:`.rows`), run
 directories of finished tiles (:mod:`.checkpoint`), the executors (:mod:`.executor`:
-in-process, threads, local processes; :mod:`.dask_executor`: a Dask cluster), progress and the run summary
-(:mod:`.progress`), the run itself (:mod:`.run`) and the output catalogue
-(:mod:`.catalogue`).
+in-process, threads, local processes; :mod:`.dask_executor`: a Dask cluster), progress
+and the run summary (:mod:`.progress`), the run itself (:mod:`.run`) and the output
+catalogue (:mod:`.catalogue`).
 
 Examples
 --------

@@ -16,7 +16,7 @@ the same way :class:`~.inputs.ExposureInput` does for whole arrays: ``image`` as
 1/rms^2 (0 where rms <= 0 or non-finite); ``mask`` non-zero = bad; ``good`` zero = bad;
 ``segmentation`` as int64.
 
-The checkpoint fingerprint of a file map (:func:`file_digest`) hashes the path's file
+The run fingerprint of a file map (:func:`file_digest`) hashes the path's file
 size, the HDU's header and a sample of the data: 64 blocks of 64 KiB spread evenly over
 the file (the whole file when it is smaller than that), so a changed file is refused on
 resume without reading a 500 MB exposure. The modification time is left out on purpose:
@@ -257,7 +257,7 @@ def _is_windowed(m: Any) -> bool:
 
 
 def fingerprint_view(exposure: Any) -> Any:
-    """What the checkpoint fingerprint hashes of an exposure: the exposure itself when
+    """What the run fingerprint hashes of an exposure: the exposure itself when
     its maps are in memory; for maps read by windows, a stand-in whose maps are the
     digests of their files (:func:`file_digest`) and whose name carries the shape."""
     if not _is_windowed(exposure.image):

@@ -38,7 +38,7 @@ class RunSummary:
     objects : int
         Rows of the catalogue.
     measured : int
-        Objects measured by this run (the rest came from a checkpoint).
+        Objects measured by this run (the rest came from a run directory).
     seconds : float
         Wall time of the measurement.
     executor : str

@@ -1,7 +1,7 @@
 """The units of work of a catalogue run: one task per friend-of-friend group.
 
 A task names the catalogue rows of its members, so it is a few integers: cheap to send to
-any worker. Tasks are numbered in catalogue order; the numbering, and so a checkpoint,
+any worker. Tasks are numbered in catalogue order; the numbering, and so a run directory,
 depends only on the catalogue and the grouping settings.
 """
 
@@ -25,7 +25,7 @@ class GroupTask:
     Attributes
     ----------
     task_id : int
-        Position in the run's task list (the checkpoint's key).
+        Position in the run's task list (its key in a run directory's tile files).
     group_id : int
         Friend-of-friend group label.
     group_size : int
