@@ -222,6 +222,34 @@ class PSFConfig:
     e1_range, e2_range : (float, float)
         Ranges of the random PSF ellipticity; the defaults are the paper's absolute ranges
         over the Euclid field of view.
+    field_variation : {"none", "optical"}
+        "none": one PSF image per patch, the same at every position. "optical": the PSF
+        varies smoothly across each exposure's detector, the model above with a wavefront
+        error whose defocus, astigmatism and coma are low-order polynomials of the field
+        position (u, v), each in [-1, 1] from one edge of the detector to the other (see
+        :mod:`lensmc.simulation.psf_field`). Every object, stars included, is drawn with
+        the PSF at its own position in each exposure, and the truth PSF of each exposure
+        is written as a FITS PSF grid.
+    defocus : (float, float)
+        (d0, d2): Z4 = d0 + d2 (u² + v²), waves rms at the band centre (field curvature).
+    astigmatism : (float, float, float)
+        (a6, a5, a2): Z6 = a6 + a2 (u² - v²), Z5 = a5 + 2 a2 u v (constant astigmatism and
+        the Seidel term growing with the square of the field radius).
+    coma : (float, float, float)
+        (c8, c7, c1): Z8 = c8 + c1 u, Z7 = c7 + c1 v.
+    exposure_jitter : float
+        Standard deviation (waves rms) of a random offset, drawn per exposure, added to
+        each of Z4..Z8: exposures of a patch then have different PSF fields (0: all
+        exposures share one).
+    field_nodes : int
+        Nodes per axis of the field positions the optical model is computed at; the PSF in
+        between is their tensor-product Lagrange interpolant, a smooth polynomial of (u, v)
+        of degree field_nodes - 1 per axis.
+    grid_spacing : int
+        Largest node spacing, native pixels, of the truth PSF grid written for each
+        exposure (the nodes span the detector evenly). The grid's linear interpolation
+        differs from the field by up to ~2e-4 in ε at 32 pixels on a 400-pixel detector,
+        and by (spacing / side)² less on larger ones.
     """
 
     file: Optional[str] = None
@@ -239,6 +267,13 @@ class PSFConfig:
     e2: float = 0.01
     e1_range: Tuple[float, float] = (-0.007, 0.055)
     e2_range: Tuple[float, float] = (-0.019, 0.043)
+    field_variation: str = "none"
+    defocus: Tuple[float, float] = (0.0, 0.035)
+    astigmatism: Tuple[float, float, float] = (0.0, 0.0, 0.007)
+    coma: Tuple[float, float, float] = (0.0, 0.0, 0.02)
+    exposure_jitter: float = 0.0
+    field_nodes: int = 5
+    grid_spacing: int = 32
 
     def validate(self) -> None:
         _require(int(self.oversampling) == self.oversampling and self.oversampling >= 1,
@@ -259,6 +294,20 @@ class PSFConfig:
         _require(abs(complex(self.e1, self.e2)) < 0.5, "psf.e1", "|(e1, e2)| must be below 0.5")
         _require_range(self.e1_range, "psf.e1_range", low=-0.3, high=0.3)
         _require_range(self.e2_range, "psf.e2_range", low=-0.3, high=0.3)
+        _require(self.field_variation in ("none", "optical"), "psf.field_variation",
+                 "must be 'none' or 'optical'")
+        _require(self.file is None or self.field_variation == "none", "psf.field_variation",
+                 "a user PSF file cannot vary across the field")
+        for name, length in (("defocus", 2), ("astigmatism", 3), ("coma", 3)):
+            values = getattr(self, name)
+            _require(len(values) == length and all(abs(v) <= 1.0 for v in values),
+                     f"psf.{name}", f"expected {length} coefficients of at most 1 wave")
+        _require(0 <= self.exposure_jitter <= 0.2, "psf.exposure_jitter",
+                 "must be in [0, 0.2] waves")
+        _require(int(self.field_nodes) == self.field_nodes and 2 <= self.field_nodes <= 8,
+                 "psf.field_nodes", "must be an integer in [2, 8]")
+        _require(int(self.grid_spacing) == self.grid_spacing and self.grid_spacing >= 4,
+                 "psf.grid_spacing", "must be an integer of at least 4 pixels")
 
 
 @dataclass

@@ -19,7 +19,7 @@ GalSim is imported when this renderer is first built, so it stays an optional de
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Optional
 
 import numpy as np
 
@@ -67,17 +67,19 @@ class GalSimStampRenderer:
         self._interpolant = galsim.Lanczos(11)
 
     def render(self, n: int, jacobian: FloatArray, e1: float, e2: float, re: float, du: float,
-               dv: float, bulge_fraction: float) -> FloatArray:
-        """An n x n unit-flux stamp centred on pixel (n//2, n//2) plus (du, dv) arcsec."""
+               dv: float, bulge_fraction: float, psf: Optional[FloatArray] = None,
+               ) -> FloatArray:
+        """An n x n unit-flux stamp centred on pixel (n//2, n//2) plus (du, dv) arcsec; with
+        `psf` (the PSF image at the object, same oversampling), through that PSF."""
         galsim = self._galsim
         j = np.asarray(jacobian, dtype=np.float64)
-        psf = galsim.InterpolatedImage(
-            galsim.Image(self._psf.image,
+        psf_profile = galsim.InterpolatedImage(
+            galsim.Image(self._psf.image if psf is None else psf,
                          wcs=galsim.JacobianWCS(*(j / self._psf.oversampling).ravel())),
             x_interpolant=self._interpolant, gsparams=self._gsparams)
         profile = self._galaxy(e1, e2, re, bulge_fraction) if re > 0 else galsim.DeltaFunction()
         image = galsim.ImageD(n, n, wcs=galsim.JacobianWCS(*j.ravel()))
-        galsim.Convolve(profile.shift(du, dv), psf, gsparams=self._gsparams).drawImage(
+        galsim.Convolve(profile.shift(du, dv), psf_profile, gsparams=self._gsparams).drawImage(
             image=image, method="auto", center=galsim.PositionD(n // 2 + 1, n // 2 + 1))
         stamp: FloatArray = image.array
         return stamp

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import os
-from typing import Any, Optional, Tuple, Union
+from typing import Any, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -39,7 +39,8 @@ from ..errors import InvalidArgumentError
 from ..constants import ARCSEC_PER_RADIAN, STAMP_SIZES
 from .config import PSFConfig
 
-__all__ = ["PSFImage", "diffraction_psf", "load_psf", "adaptive_ellipticity"]
+__all__ = ["ABERRATIONS", "PSFImage", "Pupil", "diffraction_psf", "load_psf",
+           "adaptive_ellipticity"]
 
 #: Pupil-plane samples across the rasterised pupil, and sub-samples per sample and axis.
 PUPIL_SAMPLES = 256
@@ -58,7 +59,8 @@ class PSFImage:
     e1, e2 : float
         Adaptive-moment ellipticity (a-b)/(a+b) of the image (see adaptive_ellipticity).
     model : str
-        "diffraction" for the built-in model, "file" for a user image.
+        "diffraction" for the built-in model, "optical" for its field-varying form (the
+        image at one position), "file" for a user image.
     model_e1, model_e2 : float, optional
         The built-in model's isophote ellipticity (the distortion applied).
     source : str, optional
@@ -91,25 +93,90 @@ def diffraction_psf(config: PSFConfig, e1: float, e2: float, pixel_scale: float)
     -------
     PSFImage
     """
-    distortion = _distortion(e1, e2)
-    pupil, spacing = _pupil(config, np.linalg.inv(distortion))
-    x = (np.arange(PUPIL_SAMPLES) - (PUPIL_SAMPLES - 1) / 2.0) * spacing
-    step = pixel_scale / config.oversampling / ARCSEC_PER_RADIAN
-    theta = (np.arange(config.size) - config.size // 2) * step
-    # The centres of n equal sub-bands.
-    low, high = (w * 1e-9 for w in config.wavelengths)
-    band = (high - low) / config.n_wavelengths
-    wavelengths = low + (np.arange(config.n_wavelengths) + 0.5) * band
-    image = np.zeros((config.size, config.size))
-    power = np.sum(pupil**2)
-    for wavelength in wavelengths:
-        transform = np.exp(-2j * np.pi * np.outer(theta, x) / wavelength)
-        amplitude = (transform @ pupil) @ transform.T
-        image += np.abs(amplitude) ** 2 * (spacing * step / wavelength) ** 2 / power
-    image /= image.sum()
+    pupil = Pupil(config, e1, e2)
+    image = pupil.broadband_image(config, pixel_scale)
     measured = adaptive_ellipticity(image)
     return PSFImage(image, config.oversampling, *measured, model="diffraction",
                     model_e1=float(e1), model_e2=float(e2))
+
+
+#: Noll indices of the aberrations :class:`Pupil` takes: defocus, oblique and vertical
+#: astigmatism, vertical and horizontal coma.
+ABERRATIONS = (4, 5, 6, 7, 8)
+
+
+class Pupil:
+    """The rasterised (distorted) pupil of the built-in model, for one or many wavefronts.
+
+    Rasterising the pupil is the costly part of the model and does not depend on the
+    aberrations, so a PSF field evaluated at many positions builds one Pupil and calls
+    :meth:`broadband_image` once per position.
+
+    Parameters
+    ----------
+    config : PSFConfig
+    e1, e2 : float
+        Isophote ellipticity of the distortion applied to the pupil (see the module notes).
+    """
+
+    def __init__(self, config: PSFConfig, e1: float, e2: float) -> None:
+        inverse = np.linalg.inv(_distortion(e1, e2))
+        self.transmission, self.spacing = _pupil(config, inverse)
+        x = (np.arange(PUPIL_SAMPLES) - (PUPIL_SAMPLES - 1) / 2.0) * self.spacing
+        gy, gx = np.meshgrid(x, x, indexing="ij")
+        # Undistorted pupil coordinates of the sample centres, in units of the aperture
+        # radius: where the wavefront is evaluated, so that the distortion acts on the
+        # aberrated PSF as on the unaberrated one.
+        radius = config.diameter / 2.0
+        self._u = (inverse[0, 0] * gx + inverse[0, 1] * gy) / radius
+        self._v = (inverse[1, 0] * gx + inverse[1, 1] * gy) / radius
+
+    def wavefront(self, zernikes: Sequence[float]) -> FloatArray:
+        """Wavefront error in waves at the sample centres for the Noll-normalised
+        coefficients (Z4, Z5, Z6, Z7, Z8) of :data:`ABERRATIONS`, in waves rms."""
+        u, v = self._u, self._v
+        r2 = u * u + v * v
+        z4, z5, z6, z7, z8 = (float(z) for z in zernikes)
+        wave: FloatArray = (z4 * np.sqrt(3.0) * (2.0 * r2 - 1.0)
+                            + z5 * np.sqrt(6.0) * 2.0 * u * v
+                            + z6 * np.sqrt(6.0) * (u * u - v * v)
+                            + np.sqrt(8.0) * (3.0 * r2 - 2.0) * (z7 * v + z8 * u))
+        return wave
+
+    def broadband_image(self, config: PSFConfig, pixel_scale: float,
+                        zernikes: Optional[Sequence[float]] = None) -> FloatArray:
+        """The band-averaged, unit-sum oversampled image, optionally aberrated.
+
+        Parameters
+        ----------
+        config : PSFConfig
+        pixel_scale : float
+            Native pixel scale, arcsec.
+        zernikes : sequence of 5 float, optional
+            Wavefront coefficients (Z4..Z8) in waves rms at the band's central wavelength;
+            the wavefront error in metres is fixed, so the phase scales as 1/λ.
+        """
+        pupil: npt.NDArray[Any] = self.transmission
+        x = (np.arange(PUPIL_SAMPLES) - (PUPIL_SAMPLES - 1) / 2.0) * self.spacing
+        step = pixel_scale / config.oversampling / ARCSEC_PER_RADIAN
+        theta = (np.arange(config.size) - config.size // 2) * step
+        # The centres of n equal sub-bands.
+        low, high = (w * 1e-9 for w in config.wavelengths)
+        band = (high - low) / config.n_wavelengths
+        wavelengths = low + (np.arange(config.n_wavelengths) + 0.5) * band
+        error = None
+        if zernikes is not None:
+            error = self.wavefront(zernikes) * 0.5 * (low + high)  # metres
+        image = np.zeros((config.size, config.size))
+        power = np.sum(self.transmission**2)
+        for wavelength in wavelengths:
+            if error is not None:
+                pupil = self.transmission * np.exp(2j * np.pi * error / wavelength)
+            transform = np.exp(-2j * np.pi * np.outer(theta, x) / wavelength)
+            amplitude = (transform @ pupil) @ transform.T
+            image += np.abs(amplitude) ** 2 * (self.spacing * step / wavelength) ** 2 / power
+        image /= image.sum()
+        return image
 
 
 def load_psf(path: Union[str, os.PathLike[str]], oversampling: int) -> PSFImage:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Dict, Protocol, Sequence
+from typing import Callable, Dict, Optional, Protocol, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -33,9 +33,12 @@ class StampRenderer(Protocol):
     """What :func:`paint_exposure` needs of a renderer (ours or GalSim's)."""
 
     def render(self, n: int, jacobian: FloatArray, e1: float, e2: float, re: float, du: float,
-               dv: float, bulge_fraction: float) -> FloatArray:
+               dv: float, bulge_fraction: float, psf: Optional[FloatArray] = None,
+               ) -> FloatArray:
         """An n x n unit-flux stamp of a galaxy (a point source if re = 0), centred on pixel
-        (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec."""
+        (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec; `psf`, when given, is
+        the oversampled PSF image at the object's position, used instead of the
+        renderer's own (same oversampling)."""
         ...
 
 
@@ -79,10 +82,15 @@ class LensMCStampRenderer:
             return self._convolvers[n]
 
     def render(self, n: int, jacobian: FloatArray, e1: float, e2: float, re: float, du: float,
-               dv: float, bulge_fraction: float) -> FloatArray:
+               dv: float, bulge_fraction: float, psf: Optional[FloatArray] = None,
+               ) -> FloatArray:
         """An n x n unit-flux stamp of a galaxy (a point source if re = 0), centred on pixel
-        (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec."""
-        renderer = GalaxyRenderer(self._bank, self._convolver(n), jacobian=jacobian)
+        (n//2, n//2) plus the tangent-plane offset (du, dv) arcsec; with `psf` (the PSF
+        image at the object), through that PSF, whose convolver is built for this stamp
+        alone."""
+        convolver = (self._convolver(n) if psf is None else
+                     PSFConvolver(psf, stamp_size=n, oversampling=self._psf.oversampling))
+        renderer = GalaxyRenderer(self._bank, convolver, jacobian=jacobian)
         if re == 0.0 or bulge_fraction == 0.0:
             disc, _ = renderer.render(e1=e1, e2=e2, re=re, du=du, dv=dv, components="disc")
             assert disc is not None  # requested
@@ -100,6 +108,7 @@ class LensMCStampRenderer:
 def paint_exposure(shape: Sequence[int], renderer: StampRenderer, x: FloatArray, y: FloatArray,
                    jacobians: FloatArray, sizes: npt.NDArray[np.int_], electrons: FloatArray,
                    e1: FloatArray, e2: FloatArray, re: FloatArray, bulge_fraction: FloatArray,
+                   psf_at: Optional[Callable[[float, float], FloatArray]] = None,
                    ) -> FloatArray:
     """The expected object electrons of one exposure.
 
@@ -117,6 +126,9 @@ def paint_exposure(shape: Sequence[int], renderer: StampRenderer, x: FloatArray,
         Total expected electrons of each object.
     e1, e2, re, bulge_fraction : array_like
         Shapes as rendered (sheared ellipticity and size).
+    psf_at : callable, optional
+        ``psf_at(x, y)``: the PSF image at an object's position in this exposure, for a PSF
+        that varies across the field; default: the renderer's own PSF everywhere.
 
     Returns
     -------
@@ -130,7 +142,9 @@ def paint_exposure(shape: Sequence[int], renderer: StampRenderer, x: FloatArray,
         if x0 >= shape[1] or y0 >= shape[0] or x0 + n <= 0 or y0 + n <= 0:
             continue
         du, dv = jacobians[i] @ np.array([x[i] - ix, y[i] - iy])
-        stamp = renderer.render(n, jacobians[i], e1[i], e2[i], re[i], du, dv, bulge_fraction[i])
+        psf = None if psf_at is None else psf_at(float(x[i]), float(y[i]))
+        stamp = renderer.render(n, jacobians[i], e1[i], e2[i], re[i], du, dv, bulge_fraction[i],
+                                psf)
         _add(image, stamp * electrons[i], x0, y0)
     return image
 

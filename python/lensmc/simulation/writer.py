@@ -33,7 +33,9 @@ PSFCX/CY  that centre in 0-based pixel coordinates of the oversampled image
 PIXSCALE  native pixel scale, arcsec (PSFSCALE: the oversampled one)
 PSF_E1/2  adaptive-moment ellipticity (a-b)/(a+b) in the pixel frame
 PSFMODEL  'DIFFRACTION' (built-in, then MODEL_E1/2, the applied isophote
-          ellipticity, and the aperture keys) or 'FILE' (then SOURCE)
+          ellipticity, and the aperture keys), 'OPTICAL' (the same, with aberrations
+          varying across the field: this is the PSF at the detector centre) or 'FILE'
+          (then SOURCE)
 PIXRESP   F: the pixel response is not included
 ========  ==================================================================
 """
@@ -120,8 +122,8 @@ def write_psf(path: FilePath, psf: PSFImage, instrument: InstrumentConfig, psf_c
     header["PSF_E2"] = (psf.e2, "adaptive-moment (a-b)/(a+b), pixel frame")
     header["PIXRESP"] = (False, "pixel response included")
     header["NORM"] = (1.0, "sum of the image")
-    header["PSFMODEL"] = (psf.model.upper(), "built-in DIFFRACTION model or user FILE")
-    if psf.model == "diffraction":
+    header["PSFMODEL"] = (psf.model.upper(), "built-in DIFFRACTION/OPTICAL model or FILE")
+    if psf.model in ("diffraction", "optical"):
         header["MODEL_E1"] = (psf.model_e1, "applied isophote ellipticity")
         header["MODEL_E2"] = (psf.model_e2, "applied isophote ellipticity")
         header["LAMMIN"] = (psf_config.wavelengths[0], "band, nm")
