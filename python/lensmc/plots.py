@@ -36,6 +36,7 @@ __all__ = [
     "plot_chi2_histogram",
     "plot_ellipticity_scatter",
     "plot_mc_plane",
+    "plot_psf_leakage_field",
     "plot_residuals",
 ]
 
@@ -336,4 +337,75 @@ def plot_ellipticity_scatter(e_true: npt.ArrayLike, e_meas: npt.ArrayLike, path:
         ax.set_aspect("equal")
         ax.set_xlabel(f"input $\\epsilon_{i + 1}$")
         ax.set_ylabel(f"measured $\\hat\\epsilon_{i + 1}$")
+    return _save(figure, path)
+
+
+def plot_psf_leakage_field(cells: Mapping[str, Table],
+                           residuals: Mapping[str, Mapping[str, npt.ArrayLike]],
+                           shape: Sequence[int], path: PathLike) -> Figure:
+    """PSF leakage α across a detector and the PSF models' residuals across it.
+
+    Top row, one panel per component: the additive bias c_i of each cell against the
+    cell's PSF ellipticity ε_PSF,i, one colour per PSF model, with the fitted line c = α ε
+    + c0 (the cells of :func:`~lensmc.calibration.field_psf_leakage`). Bottom row: maps
+    of the PSF model minus the truth at the objects' positions, in ε1, ε2 and size (one
+    row of three maps per fitted model).
+
+    Parameters
+    ----------
+    cells : mapping of str to astropy.table.Table
+        Per model (e.g. "truth", "psfex", "piff"): the cell table of
+        :func:`~lensmc.calibration.field_psf_leakage`.
+    residuals : mapping of str to mapping
+        Per fitted model: arrays ``x``, ``y`` (pixels), ``de1``, ``de2``, ``dsize`` (model
+        minus truth; size relative) as :func:`~lensmc.calibration.psf_fits.psf_residuals`
+        gives them. May be empty.
+    shape : (int, int)
+        The detector's (rows, columns).
+    path : str or path-like
+        Output file.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    if not cells:
+        raise InvalidArgumentError("cells: at least one model's cell table is needed")
+    n_rows = 1 + len(residuals)
+    figure = _new_figure(figsize=(12, 4.0 * n_rows))
+    grid = figure.add_gridspec(n_rows, 6)
+    for i in range(2):
+        ax = figure.add_subplot(grid[0, 3 * i:3 * i + 3])
+        for k, (name, table) in enumerate(cells.items()):
+            x = np.asarray(table[f"e_psf{i + 1}"], dtype=np.float64)
+            c = np.asarray(table[f"c{i + 1}"], dtype=np.float64)
+            err = np.asarray(table[f"c{i + 1}_err"], dtype=np.float64)
+            weight = 1.0 / np.maximum(err, 1e-12) ** 2
+            slope, intercept = np.polyfit(x, c, 1, w=np.sqrt(weight))
+            ax.errorbar(x, c, err, fmt=_COMPONENT_MARKERS[i], color=f"C{k}", ms=4, lw=0.8,
+                        label=f"{name}: α{i + 1} = {slope:+.4f}")
+            span = np.linspace(x.min(), x.max(), 2)
+            ax.plot(span, slope * span + intercept, color=f"C{k}", lw=0.8)
+        ax.axhline(0.0, color="k", lw=0.5)
+        ax.set_xlabel(f"cell PSF $\\epsilon_{i + 1}$")
+        ax.set_ylabel(f"cell $c_{i + 1}$ = mean($\\hat\\epsilon_{i + 1} - \\epsilon_{i + 1}$)")
+        ax.legend(fontsize="small")
+    rows, columns = shape
+    for r, (name, values) in enumerate(residuals.items(), start=1):
+        x = to_array(values["x"], "x")
+        y = to_array(values["y"], "y")
+        for k, (key, label) in enumerate((("de1", "Δε1"), ("de2", "Δε2"),
+                                          ("dsize", "Δsize/size"))):
+            ax = figure.add_subplot(grid[r, 2 * k:2 * k + 2])
+            v = to_array(values[key], key)
+            limit = float(np.nanmax(np.abs(v))) if np.any(np.isfinite(v)) else 1.0
+            points = ax.scatter(x, y, c=v, s=14, cmap="RdBu_r", vmin=-limit, vmax=limit)
+            figure.colorbar(points, ax=ax, shrink=0.8)
+            ax.set_xlim(0, columns)
+            ax.set_ylim(0, rows)
+            ax.set_aspect("equal")
+            ax.set_title(f"{name}: {label} (mean {np.nanmean(v):+.1e}, rms "
+                         f"{np.nanstd(v):.1e})", fontsize="small")
+            ax.set_xlabel("x (pixels)")
+            ax.set_ylabel("y (pixels)")
     return _save(figure, path)

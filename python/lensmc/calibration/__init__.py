@@ -2,7 +2,9 @@
 
 Catalogue matching to the input truth, star/galaxy separation metrics, and the shear-bias
 analysis of the paper (Sect. 4 and App. E): m and c per component, their split into
-measurement and selection terms, binned bias, and PSF leakage α.
+measurement and selection terms, binned bias, and PSF leakage α (per patch, or across the
+cells of a detector whose PSF varies); PSFEx and PIFF fits to simulated stars
+(:mod:`.psf_fits`).
 """
 
 from .bias import (
@@ -18,6 +20,7 @@ from .bias import (
     shear_bias,
     sheared_ellipticity,
 )
+from .field_leakage import field_psf_leakage
 from .matching import MATCH_RADIUS, CatalogueMatch, match_catalogues
 from .selection import (
     STAR_GALAXY_THRESHOLD,
@@ -40,6 +43,7 @@ __all__ = [
     "StarGalaxyMetrics",
     "bias_split",
     "binned_shear_bias",
+    "field_psf_leakage",
     "fit_line",
     "match_catalogues",
     "psf_leakage",

@@ -1,0 +1,237 @@
+"""PSF leakage α and multiplicative bias m with a PSF that varies across the field, measured
+with the truth PSF and with PSFEx- and PIFF-fitted models.
+
+    OPENBLAS_NUM_THREADS=1 .venv/bin/python benchmarks/varying_psf.py --output varpsf-run
+
+Simulation (``lensmc.simulation``, ``psf.field_variation = "optical"``): ``--patches``
+patches, each with its own shear (|g| = 0.04), of ``--galaxies`` bright galaxies
+(20 < I_E < 21.5, r_e 0.1-0.5") and ``--stars`` stars (18.5-20) on a grid, 4 rotated clones,
+``--exposures`` sub-pixel-dithered exposures of ``--exposure-scale`` x 565 s (S/N ~ 1e4:
+the pixel noise must be small for the error of α to reach 1e-4), the Euclid-like
+obscured, strutted, broadband PSF with defocus, astigmatism and coma varying across the
+detector (|ε_PSF| up to 0.05) and an independent wavefront offset per exposure.
+
+PSF models, per patch and exposure (the clones share the optics, so the stars of clone 0
+are fitted and the model serves every clone): Source Extractor detections matched to the
+true stars; PSFEx (pixel basis, degree-2 polynomial); PIFF (pixel grid at half the pixel,
+degree-2 polynomial). Their residuals against the truth grid in ε and size are taken at
+every galaxy.
+
+Measurement: MAP fits (``map_only``) of every galaxy on its clone's exposures, with the
+truth PSF grids, the PSFEx files and the PIFF files, and with the fixed PSF at the
+detector centre (what a single PSF image per exposure gives). α per component from
+:func:`lensmc.calibration.field_psf_leakage` (4 x 4 cells of the detector, ε̂ - ε_true
+against the cells' PSF ε); m from the measurement part of
+:func:`lensmc.calibration.bias_split`. The PSF-model part of each fitted model's α and m
+is the same fit applied to ε̂_model - ε̂_truth (the same objects and noise: only the PSF
+differs, so its error is much smaller than either run's).
+
+Writes ``results.json`` and the figure ``psf_leakage_field.png`` into ``--output``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BLAS threads only fight on shared cores
+
+import numpy as np  # noqa: E402
+
+from lensmc import MeasureConfig  # noqa: E402
+from lensmc.calibration import bias_split, field_psf_leakage  # noqa: E402
+from lensmc.calibration.psf_fits import (detect_stars, fit_piff, fit_psfex,  # noqa: E402
+                                         psf_residuals)
+from lensmc.pipeline import load_exposure, load_psf, measure_catalogue  # noqa: E402
+from lensmc.pipeline.psf_models import load_psf_model  # noqa: E402
+from lensmc.plots import plot_psf_leakage_field  # noqa: E402
+from lensmc.simulation import SimulationConfig, simulate_field  # noqa: E402
+
+
+def config_for(args) -> SimulationConfig:
+    config = SimulationConfig()
+    config.n_patches = args.patches
+    config.layout.n_galaxies = args.galaxies
+    config.layout.n_stars = args.stars
+    config.population.galaxy_magnitudes = (20.0, 21.5)
+    config.population.star_magnitudes = (18.5, 20.0)
+    config.population.size_range = (0.1, 0.5)
+    config.instrument.n_exposures = args.exposures
+    config.instrument.dither = "subpixel"
+    config.instrument.exposure_time = 565.0 * args.exposure_scale
+    config.shear.n_clones = 4
+    config.shear.magnitude = 0.04  # the leverage of m; far below where the response bends
+    psf = config.psf
+    psf.field_variation = "optical"
+    psf.e1 = psf.e2 = 0.0  # the optics alone make the PSF's ellipticity
+    psf.exposure_jitter = 0.01
+    psf.n_wavelengths = args.wavelengths
+    psf.field_nodes = args.nodes
+    psf.grid_spacing = args.grid_spacing
+    return config
+
+
+def fit_models(sim, folder: Path, pixel_scale: float, methods):
+    """{method: {(patch, exposure): path}} fitted to clone 0's stars, and the star counts."""
+    truth = sim.truth
+    models = {m: {} for m in methods}
+    counts = {}
+    for f in sim.exposures:
+        if f.clone != 0:
+            continue
+        rows = (truth["PATCH_ID"] == f.patch) & (truth["CLONE_ID"] == 0) & truth["IS_STAR"]
+        x = np.asarray(truth["X"][rows][:, f.exposure])
+        y = np.asarray(truth["Y"][rows][:, f.exposure])
+        work = folder / f"p{f.patch}_e{f.exposure}"
+        catalogue = detect_stars(f.image, x, y, work)
+        from astropy.io import fits
+
+        with fits.open(catalogue) as hdus:
+            found = hdus[2].data
+            sx, sy = found["X_IMAGE"] - 1.0, found["Y_IMAGE"] - 1.0
+        counts[(f.patch, f.exposure)] = len(sx)
+        if "psfex" in models:
+            models["psfex"][(f.patch, f.exposure)] = fit_psfex(catalogue, work)
+        if "piff" in models:
+            models["piff"][(f.patch, f.exposure)] = fit_piff(f.image, sx, sy, work, pixel_scale)
+    return models, counts
+
+
+def measure(sim, psf_of, measure_config, workers):
+    """One catalogue of every galaxy, each clone measured on its own exposures."""
+    truth = sim.truth
+    rows = []
+    for patch in range(sim.truth.meta["NPATCH"]):
+        for clone in range(sim.truth.meta["NCLONE"]):
+            files = [f for f in sim.exposures if f.patch == patch and f.clone == clone]
+            exposures = [load_exposure(f.image) for f in files]
+            psfs = [psf_of(f) for f in files]
+            keep = (truth["PATCH_ID"] == patch) & (truth["CLONE_ID"] == clone) \
+                & ~truth["IS_STAR"]
+            table = measure_catalogue(exposures, psfs, truth["OBJECT_ID", "RA", "DEC"][keep],
+                                      measure_config=measure_config, progress=False,
+                                      workers=workers)
+            rows.append(table)
+    from astropy.table import vstack
+
+    out = vstack(rows)
+    index = {int(i): k for k, i in enumerate(out["OBJECT_ID"])}
+    galaxies = truth[~truth["IS_STAR"]]
+    order = np.array([index[int(i)] for i in galaxies["OBJECT_ID"]])
+    return out[order], galaxies
+
+
+def analyse(cat, galaxies, shape, reference=None):
+    e = np.stack([cat["G1"], cat["G2"]], axis=1).astype(np.float64)
+    e_true = np.stack([galaxies["E1_SHEARED"], galaxies["E2_SHEARED"]], axis=1)
+    if reference is not None:  # the PSF-model part: the same fits on ε̂ - ε̂_truth
+        e_true = np.stack([reference["G1"], reference["G2"]], axis=1).astype(np.float64)
+    ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(e_true), axis=1) \
+        & (np.asarray(cat["FIT_FLAGS"]) & 0xFFFF0000 == 0)
+    w = ok.astype(np.float64)
+    e, e_true = np.where(ok[:, None], e, 0.0), np.where(ok[:, None], e_true, 0.0)
+    g = np.stack([galaxies["G1"], galaxies["G2"]], axis=1)
+    e_psf = np.stack([galaxies["PSF_E1"], galaxies["PSF_E2"]], axis=1)
+    x = np.asarray(galaxies["X"][:, 0])
+    y = np.asarray(galaxies["Y"][:, 0])
+    leak, cells = field_psf_leakage(e, e_true, e_psf, w, x, y, shape, cells=4)
+    # With a reference, ε̂_model - ε̂_truth on g: the model's own multiplicative part.
+    m = bias_split(e, e_true, g, w).measurement
+    return {"alpha1": leak.alpha1, "alpha1_err": leak.alpha1_err, "alpha2": leak.alpha2,
+            "alpha2_err": leak.alpha2_err, "m1": m.m1, "m1_err": m.m1_err, "m2": m.m2,
+            "m2_err": m.m2_err, "c1": m.c1, "c2": m.c2, "n": int(ok.sum())}, cells
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--output", default="varpsf-run")
+    parser.add_argument("--patches", type=int, default=4)
+    parser.add_argument("--galaxies", type=int, default=24)
+    parser.add_argument("--stars", type=int, default=40)
+    parser.add_argument("--exposures", type=int, default=1)
+    parser.add_argument("--exposure-scale", type=float, default=800.0)
+    parser.add_argument("--wavelengths", type=int, default=7)
+    parser.add_argument("--nodes", type=int, default=5)
+    parser.add_argument("--grid-spacing", type=int, default=32)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--methods", nargs="*", default=["truth", "psfex", "piff", "fixed"])
+    args = parser.parse_args()
+    output = Path(args.output)
+    output.mkdir(parents=True, exist_ok=True)
+    timings = {}
+    start = time.perf_counter()
+    config = config_for(args)
+    sim = simulate_field(config, output / "sim", seed=args.seed, workers=2)
+    timings["simulate"] = time.perf_counter() - start
+    shape = load_exposure(sim.exposures[0].image).image.shape
+    fitted = [m for m in ("psfex", "piff") if m in args.methods]
+    start = time.perf_counter()
+    models, counts = fit_models(sim, output / "psf", config.instrument.pixel_scale, fitted)
+    timings["psf_fits"] = time.perf_counter() - start
+
+    measure_config = MeasureConfig()
+    measure_config.map_only = True
+    measure_config.seed = args.seed
+    truth_models = {}
+
+    def truth_of(f):
+        if f.psf not in truth_models:
+            truth_models[f.psf] = load_psf_model(f.psf)
+        return truth_models[f.psf]
+
+    psf_of = {"truth": truth_of,
+              "fixed": lambda f: load_psf(sim.psfs[f.patch]),
+              "psfex": lambda f: load_psf_model(models["psfex"][(f.patch, f.exposure)]),
+              "piff": lambda f: load_psf_model(models["piff"][(f.patch, f.exposure)])}
+    catalogues, results, cell_tables = {}, {}, {}
+    for method in args.methods:
+        start = time.perf_counter()
+        catalogues[method], galaxies = measure(sim, psf_of[method], measure_config,
+                                               args.workers)
+        timings[f"measure_{method}"] = time.perf_counter() - start
+        results[method], cell_tables[method] = analyse(catalogues[method], galaxies, shape)
+        print(method, json.dumps(results[method]), f"{timings[f'measure_{method}']:.0f} s",
+              flush=True)
+    for method in fitted:
+        if "truth" in catalogues:
+            results[f"{method}-truth"], _ = analyse(catalogues[method], galaxies, shape,
+                                                    reference=catalogues["truth"])
+            print(f"{method} - truth", json.dumps(results[f"{method}-truth"]), flush=True)
+
+    # PSF-model residuals at the galaxies of clone 0, in their first exposure.
+    residuals = {}
+    first = galaxies[galaxies["CLONE_ID"] == 0]
+    for method in fitted:
+        de1, de2, ds, xs, ys = [], [], [], [], []
+        for patch in range(args.patches):
+            rows = first[first["PATCH_ID"] == patch]
+            f = next(f for f in sim.exposures if f.patch == patch and f.clone == 0
+                     and f.exposure == 0)
+            model = psf_of[method](f)
+            x, y = np.asarray(rows["X"][:, 0]), np.asarray(rows["Y"][:, 0])
+            a, b, c = psf_residuals(model, truth_of(f), x, y)
+            for store, values in ((de1, a), (de2, b), (ds, c), (xs, x), (ys, y)):
+                store.extend(float(v) for v in values)
+        residuals[method] = {"x": xs, "y": ys, "de1": de1, "de2": de2, "dsize": ds}
+        summary = {k: [float(np.mean(residuals[method][k])), float(np.std(residuals[method][k]))]
+                   for k in ("de1", "de2", "dsize")}
+        results[f"{method}_residuals"] = summary
+        print(method, "residuals mean, rms", json.dumps(summary), flush=True)
+    per_object = {m: timings[f"measure_{m}"] / results[m]["n"] for m in args.methods}
+    results["seconds_per_object"] = per_object
+    results["timings"] = timings
+    results["stars_matched"] = {f"{p}_{e}": n for (p, e), n in counts.items()}
+    results["config"] = vars(args)
+    results["uptime"] = open("/proc/loadavg").read().split()[:3]
+    (output / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    plot_psf_leakage_field({m: cell_tables[m] for m in args.methods}, residuals, shape,
+                           output / "psf_leakage_field.png")
+    print(json.dumps({"seconds_per_object": per_object, "timings": timings}))
+
+
+if __name__ == "__main__":
+    main()
