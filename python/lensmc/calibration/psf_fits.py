@@ -174,7 +174,7 @@ def fit_piff(image: FilePath, star_x: npt.ArrayLike, star_y: npt.ArrayLike, fold
         The PIFF file.
     """
     try:
-        import piff
+        import piff  # type: ignore[import-untyped]
     except ImportError:
         raise InvalidArgumentError("fit_piff needs the optional package 'piff'") from None
     folder = Path(folder)

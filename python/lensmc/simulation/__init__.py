@@ -2,7 +2,8 @@
 
 A run draws a parametric population of bulge+disc galaxies and stars, applies one constant
 shear per patch, makes rotated clones for shape-noise cancellation, renders every object
-with our renderer (or GalSim) through a diffraction PSF or the user's PSF on dithered,
+with our renderer (or GalSim) through a diffraction PSF (optionally with optical
+aberrations that vary across the detector) or the user's PSF on dithered,
 digitised, noisy exposures, and writes FITS images, weight maps, PSF files and a truth
 catalogue.
 
@@ -30,6 +31,7 @@ from .config import (
 from .field import ExposureFiles, SimulationResult, simulate_field
 from .noise import background_variance_adu
 from .population import Sources, draw_sources, flux_to_magnitude, magnitude_to_flux
+from .psf_field import PSFField, write_psf_grid
 from .psf_models import PSFImage, adaptive_ellipticity, diffraction_psf, load_psf
 from .shear import rotate_ellipticity, shear_ellipticity, sheared_size
 
@@ -39,6 +41,7 @@ __all__ = [
     "InstrumentConfig",
     "LayoutConfig",
     "PSFConfig",
+    "PSFField",
     "PSFImage",
     "PopulationConfig",
     "ShearConfig",
@@ -56,4 +59,5 @@ __all__ = [
     "shear_ellipticity",
     "sheared_size",
     "simulate_field",
+    "write_psf_grid",
 ]

@@ -229,9 +229,10 @@ def _simulate_patch(patch: int, config: SimulationConfig, seed: int, bank: Templ
     fields: List[Optional[PSFField]] = [None] * inst.n_exposures
     psf_e: Optional[Tuple[FloatArray, FloatArray]] = None
     if optical:
-        fields = list(_psf_fields(config, seed, patch, shape, *e_model, field_cache))
-        psf = fields[0].psf_image()
-        psf_e = _field_ellipticities(fields, frames)
+        optics = _psf_fields(config, seed, patch, shape, *e_model, field_cache)
+        fields = list(optics)
+        psf = optics[0].psf_image()
+        psf_e = _field_ellipticities(optics, frames)
     assert psf is not None
 
     renderer: StampRenderer

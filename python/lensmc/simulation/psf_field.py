@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import math
 import os
-from typing import Any, Dict, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, Optional, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -53,7 +53,7 @@ __all__ = ["PSFField", "field_zernikes", "write_psf_grid"]
 
 
 def field_zernikes(config: PSFConfig, u: npt.ArrayLike, v: npt.ArrayLike,
-                   offsets: Sequence[float] = (0.0,) * 5) -> FloatArray:
+                   offsets: npt.ArrayLike = (0.0,) * 5) -> FloatArray:
     """Wavefront coefficients (Z4, Z5, Z6, Z7, Z8), waves rms, at field positions (u, v).
 
     Parameters
@@ -116,10 +116,10 @@ class PSFField:
 
     def __init__(self, config: PSFConfig, shape: Tuple[int, int], pixel_scale: float,
                  e1: float = 0.0, e2: float = 0.0,
-                 offsets: Sequence[float] = (0.0,) * 5) -> None:
+                 offsets: npt.ArrayLike = (0.0,) * 5) -> None:
         self.config, self.shape, self.pixel_scale = config, tuple(shape), float(pixel_scale)
         self.e1, self.e2 = float(e1), float(e2)
-        self.offsets = tuple(float(o) for o in offsets)
+        self.offsets = tuple(float(o) for o in np.asarray(offsets, dtype=np.float64))
         self.oversampling = int(config.oversampling)
         self.nodes = np.linspace(-1.0, 1.0, int(config.field_nodes))
         pupil = Pupil(config, e1, e2)

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import os
-from typing import Any, Optional, Sequence, Tuple, Union
+from typing import Any, Optional, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -131,12 +131,12 @@ class Pupil:
         self._u = (inverse[0, 0] * gx + inverse[0, 1] * gy) / radius
         self._v = (inverse[1, 0] * gx + inverse[1, 1] * gy) / radius
 
-    def wavefront(self, zernikes: Sequence[float]) -> FloatArray:
+    def wavefront(self, zernikes: npt.ArrayLike) -> FloatArray:
         """Wavefront error in waves at the sample centres for the Noll-normalised
         coefficients (Z4, Z5, Z6, Z7, Z8) of :data:`ABERRATIONS`, in waves rms."""
         u, v = self._u, self._v
         r2 = u * u + v * v
-        z4, z5, z6, z7, z8 = (float(z) for z in zernikes)
+        z4, z5, z6, z7, z8 = (float(z) for z in np.asarray(zernikes, dtype=np.float64))
         wave: FloatArray = (z4 * np.sqrt(3.0) * (2.0 * r2 - 1.0)
                             + z5 * np.sqrt(6.0) * 2.0 * u * v
                             + z6 * np.sqrt(6.0) * (u * u - v * v)
@@ -144,7 +144,7 @@ class Pupil:
         return wave
 
     def broadband_image(self, config: PSFConfig, pixel_scale: float,
-                        zernikes: Optional[Sequence[float]] = None) -> FloatArray:
+                        zernikes: Optional[npt.ArrayLike] = None) -> FloatArray:
         """The band-averaged, unit-sum oversampled image, optionally aberrated.
 
         Parameters
