@@ -15,7 +15,7 @@ field radius, both oriented along the field direction) plus constant offsets, as
 slightly misaligned telescope has. An exposure may add its own random offset to each term
 (``exposure_jitter``). The PSF at a position is the obscured, strutted, band-averaged
 diffraction pattern of :mod:`.psf_models` with that wavefront (and the patch's isophote
-distortion): with the defaults, |ε| runs from 0 at the centre to 0.05 in the corners
+distortion): with the defaults, ε runs from 0 at the centre to 0.05 in the corners
 (0.013 at the middle of the edges) and the size (det Q)^(1/4) grows by about 5 % from the
 centre to the corners.
 
@@ -24,7 +24,8 @@ is done on a ``field_nodes`` x ``field_nodes`` grid of field positions spanning 
 and the PSF at any position is the tensor-product Lagrange interpolant of those images: a
 polynomial of degree ``field_nodes - 1`` in u and in v, smooth, of unit sum, and exact at
 the nodes. Its difference from the optical model computed directly is measured in the
-tests: with the default 5 nodes, |Δε| <= 1.6e-4 and |Δσ/σ| <= 7e-5 (4 nodes: 1.2e-3 and
+tests: with the default 5 nodes, the ellipticity differs by at most 1.6e-4 and the size
+by 7e-5 (4 nodes: 1.2e-3 and
 2.7e-3, mixing images of different shapes widens them).
 
 The truth of each exposure is written as a FITS PSF grid
