@@ -75,6 +75,10 @@ struct Setup {
 /// `objects` galaxies on a stamp of `stamp` pixels in each of `exposures` exposures; data =
 /// model + noise at a peak SNR of about 30; masked: a neighbour's 12 × 12 footprint and a
 /// cosmic-ray column are zero weight, and the weight varies by 10 % across the stamp.
+/// --same-psf: every exposure gets the first one's PSF (a dithered set of one PSF), so that
+/// exposures can share their render passes.
+bool g_same_psf = false;
+
 Setup make_setup(int stamp, int exposures, bool masked, int objects) {
   Setup s;
   s.bank = std::make_shared<const lensmc::TemplateBank>();
@@ -86,7 +90,7 @@ Setup make_setup(int stamp, int exposures, bool masked, int objects) {
     lensmc::ConvolverConfig config;
     config.stamp_size = stamp;
     config.oversampling = kOver;
-    const std::vector<double> psf = airy_psf(psf_size, 0.12 * (1.0 + 0.03 * e));
+    const std::vector<double> psf = airy_psf(psf_size, 0.12 * (1.0 + (g_same_psf ? 0.0 : 0.03 * e)));
     const lensmc::PSFImage image{psf.data(), psf_size, psf_size, 0.5 * psf_size, 0.5 * psf_size};
     lensmc::ExposureStamp x;
     x.convolver = std::make_shared<const lensmc::PSFConvolver>(image, config);
@@ -331,7 +335,9 @@ int main(int argc, char** argv) {
   double seconds = 0.4;
   for (int a = 1; a < argc; ++a) {
     const std::string arg = argv[a];
-    if (arg == "--seconds" && a + 1 < argc) {
+    if (arg == "--same-psf") {
+      g_same_psf = true;
+    } else if (arg == "--seconds" && a + 1 < argc) {
       seconds = std::atof(argv[++a]);
     } else if (arg == "--optimiser" && a + 1 < argc) {
       run_optimiser(std::atoi(argv[++a]));
@@ -343,7 +349,7 @@ int main(int argc, char** argv) {
       run_marginal(stamp, exposures, masked, 0.0, argv[a + 4], calls);
       return 0;
     } else {
-      std::fprintf(stderr, "usage: %s [--seconds S] [--only STAMP EXPOSURES masked|uniform "
+      std::fprintf(stderr, "usage: %s [--same-psf] [--seconds S] [--only STAMP EXPOSURES masked|uniform "
                            "value|gradient|both [CALLS]]\n", argv[0]);
       return 2;
     }

@@ -28,6 +28,8 @@ INCLUSIVE = {
     "value": "lensmc::Likelihood::marginal(",
     "total": "lensmc::Likelihood::marginal_gradient(",
     "render_spectrum": "lensmc::GalaxyRenderer::render_spectrum(",
+    # Since exposures share render passes, render_spectrum is a wrapper of this one.
+    "render_spectra": "lensmc::GalaxyRenderer::render_spectra(",
     "render_kernel_avx2": "lensmc::detail::accumulate_avx2(",
     "render_kernel_scalar": "lensmc::detail::accumulate_scalar(",
     "inverse_fft": "lensmc::PSFConvolver::inverse_fft(",
@@ -57,12 +59,13 @@ def costs(annotate_output, wanted):
     return found
 
 
-def profile(exe, stamp, exposures, weights, calls):
+def profile(exe, stamp, exposures, weights, calls, same_psf=False):
     """Per-call Ir breakdown of one configuration."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "callgrind.out"
-        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", str(exe),
-                        "--only", str(stamp), str(exposures), weights, "gradient", str(calls)],
+        subprocess.run(["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", str(exe)]
+                       + (["--same-psf"] if same_psf else [])
+                       + ["--only", str(stamp), str(exposures), weights, "gradient", str(calls)],
                        check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         inclusive = subprocess.run(["callgrind_annotate", "--inclusive=yes", "--threshold=100",
                                     str(out)], check=True, text=True,
@@ -73,11 +76,12 @@ def profile(exe, stamp, exposures, weights, calls):
     c.update(costs(exclusive, EXCLUSIVE))
     per = {k: v / calls for k, v in c.items()}
     kernel = per["render_kernel_avx2"] + per["render_kernel_scalar"]
+    render = per["render_spectra"] or per["render_spectrum"]
     adjoint = per["adjoint_kernel_avx2"] + per["adjoint_kernel_scalar"]
     value, total = per["value"], per["total"]
     rows = [
         ("value: render loop", kernel),
-        ("value: render set-up (zeroing, phases)", per["render_spectrum"] - kernel),
+        ("value: render set-up (zeroing, phases)", render - kernel),
         ("value: inverse FFTs", per["inverse_fft"]),
         ("value: pixel / Fourier sums", per["normal_equations_self"]),
         ("value: flux solve", per["solve_fluxes"]),
@@ -94,13 +98,20 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("build_dir", type=Path)
     parser.add_argument("--calls", type=int, default=100)
+    parser.add_argument("--same-psf", action="store_true",
+                        help="every exposure with the first one's PSF (dithers of one PSF)")
+    parser.add_argument("--configs", nargs="+", metavar="STAMP:EXPOSURES:WEIGHTS",
+                        help="e.g. 96:4:masked (default: 96 px, 1 and 4 exposures, both)")
     args = parser.parse_args()
     exe = args.build_dir / "gradient_timing"
     if not exe.exists():
         sys.exit(f"{exe} not found: build benchmarks/likelihood_timing first")
-    for stamp, exposures, weights in CONFIGS:
-        value, total, rows = profile(exe, stamp, exposures, weights, args.calls)
-        print(f"\n{stamp} px, {exposures} exposure(s), {weights}: value {value / 1e6:.3f} M Ir, "
+    configs = CONFIGS if not args.configs else [
+        (int(c.split(":")[0]), int(c.split(":")[1]), c.split(":")[2]) for c in args.configs]
+    for stamp, exposures, weights in configs:
+        value, total, rows = profile(exe, stamp, exposures, weights, args.calls, args.same_psf)
+        print(f"\n{stamp} px, {exposures} exposure(s), {weights}"
+              f"{', one PSF' if args.same_psf else ''}: value {value / 1e6:.3f} M Ir, "
               f"value+gradient {total / 1e6:.3f} M Ir, ratio {total / value:.2f}")
         print("| part | M Ir per call | share of value+gradient |")
         print("|---|---|---|")
