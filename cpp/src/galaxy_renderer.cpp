@@ -129,20 +129,40 @@ GalaxyRenderer::GalaxyRenderer(std::shared_ptr<const TemplateBank> bank,
   inverse_[3] = jacobian_.dudx / det;
 }
 
-void GalaxyRenderer::render_spectrum(const GalaxyParams& p, RenderWorkspace& ws,
-                                     Components which) const {
-  const PSFConvolver& conv = *convolver_;
-  const int n = conv.stamp_size();
-  detail::require(ws.stamp_size() == n, "workspace", "was made for another stamp size");
+void GalaxyRenderer::check_params(const GalaxyParams& p, const RenderWorkspace& ws) const {
+  detail::require(ws.stamp_size() == convolver_->stamp_size(), "workspace",
+                  "was made for another stamp size");
   const double e = std::hypot(p.e1, p.e2);
   detail::require(std::isfinite(e) && e < 1.0 && std::isfinite(p.re) && p.re >= 0.0 &&
                       std::isfinite(p.du) && std::isfinite(p.dv),
                   "params", "need finite values with |e| < 1 and re >= 0");
+}
 
+void GalaxyRenderer::render_spectrum(const GalaxyParams& p, RenderWorkspace& ws,
+                                     Components which) const {
+  const GalaxyRenderer* self = this;
+  RenderWorkspace* workspace = &ws;
+  render_spectra(p, &self, &workspace, 1, which);
+}
+
+void GalaxyRenderer::render_spectra(const GalaxyParams& p, const GalaxyRenderer* const* renderers,
+                                    RenderWorkspace* const* workspaces, int count,
+                                    Components which) {
+  detail::require(count >= 1, "count", "must be at least 1");
+  const GalaxyRenderer& first = *renderers[0];
+  const PSFConvolver& conv = *first.convolver_;
+  const int n = conv.stamp_size();
+  for (int e = 0; e < count; ++e) {
+    renderers[e]->check_params(p, *workspaces[e]);
+    detail::require(renderers[e]->stamp_size() == n &&
+                        renderers[e]->convolver_->frequency_count() == conv.frequency_count(),
+                    "renderers", "must share the stamp size and the PSF support");
+  }
   const int half = conv.half_width();
-  fill_phases(p, inverse_, offset_u_, offset_v_, n, half, ws);
+  // κ depends on the shape, the size and the Jacobian, which the renderers share: the
+  // first one's coefficients serve all. Each renderer's own phases place the galaxy.
   double q[3];
-  kappa_coefficients(p, inverse_, n, q);
+  kappa_coefficients(p, first.inverse_, n, q);
 
   const int w = static_cast<int>(which);
   const std::size_t bins = static_cast<std::size_t>(conv.bins());
@@ -151,22 +171,30 @@ void GalaxyRenderer::render_spectrum(const GalaxyParams& p, RenderWorkspace& ws,
   in.run_count = conv.runs().size();
   in.weights_disc = reinterpret_cast<const double*>(conv.weights(0).data());
   in.weights_bulge = reinterpret_cast<const double*>(conv.weights(1).data());
-  in.phase_x = reinterpret_cast<const double*>(ws.phase_x() + half);
-  in.phase_y = reinterpret_cast<const double*>(ws.phase_y() + half);
-  in.table = bank_->render_table();
-  in.intervals = bank_->render_intervals();
-  in.inverse_step = bank_->render_inverse_step();
+  in.table = first.bank_->render_table();
+  in.intervals = first.bank_->render_intervals();
+  in.inverse_step = first.bank_->render_inverse_step();
   in.q0 = q[0];
   in.q1 = q[1];
   in.q2 = q[2];
-  in.out_disc = (w & 1) ? reinterpret_cast<double*>(ws.spectrum(0)) : nullptr;
-  in.out_bulge = (w & 2) ? reinterpret_cast<double*>(ws.spectrum(1)) : nullptr;
-  if (in.out_disc) std::fill_n(in.out_disc, 2 * bins, 0.0);
-  if (in.out_bulge) std::fill_n(in.out_bulge, 2 * bins, 0.0);
-  if (detail::active_kernel() == detail::Kernel::avx2) {
-    detail::accumulate_avx2(in);
-  } else {
-    detail::accumulate_scalar(in);
+  for (int start = 0; start < count; start += detail::kMaxSharedExposures) {
+    in.exposures = std::min(count - start, detail::kMaxSharedExposures);
+    for (int k = 0; k < in.exposures; ++k) {
+      const GalaxyRenderer& r = *renderers[start + k];
+      RenderWorkspace& ws = *workspaces[start + k];
+      fill_phases(p, r.inverse_, r.offset_u_, r.offset_v_, n, half, ws);
+      in.phase_x[k] = reinterpret_cast<const double*>(ws.phase_x() + half);
+      in.phase_y[k] = reinterpret_cast<const double*>(ws.phase_y() + half);
+      in.out_disc[k] = (w & 1) ? reinterpret_cast<double*>(ws.spectrum(0)) : nullptr;
+      in.out_bulge[k] = (w & 2) ? reinterpret_cast<double*>(ws.spectrum(1)) : nullptr;
+      if (in.out_disc[k]) std::fill_n(in.out_disc[k], 2 * bins, 0.0);
+      if (in.out_bulge[k]) std::fill_n(in.out_bulge[k], 2 * bins, 0.0);
+    }
+    if (detail::active_kernel() == detail::Kernel::avx2) {
+      detail::accumulate_avx2(in);
+    } else {
+      detail::accumulate_scalar(in);
+    }
   }
 }
 
@@ -175,11 +203,7 @@ void GalaxyRenderer::residual_gradient(const GalaxyParams& p, RenderWorkspace& w
                                        double flux_bulge, double* gradient) const {
   const PSFConvolver& conv = *convolver_;
   const int n = conv.stamp_size();
-  detail::require(ws.stamp_size() == n, "workspace", "was made for another stamp size");
-  const double e = std::hypot(p.e1, p.e2);
-  detail::require(std::isfinite(e) && e < 1.0 && std::isfinite(p.re) && p.re >= 0.0 &&
-                      std::isfinite(p.du) && std::isfinite(p.dv),
-                  "params", "need finite values with |e| < 1 and re >= 0");
+  check_params(p, ws);
   const int half = conv.half_width();
   fill_phases(p, inverse_, offset_u_, offset_v_, n, half, ws);
 

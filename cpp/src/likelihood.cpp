@@ -83,6 +83,23 @@ void masked_adjoint(int n, double* residual, std::complex<double>* spectrum) {
   }
 }
 
+/// Largest group of exposures rendered in one pass.
+constexpr std::size_t detail_max_group = 4;
+
+/// Jacobians equal to within 1e-8 of their largest entry: the same local map up to the
+/// noise of fitting it from a WCS (at RA ~ 150 deg a double holds a position to ~1e-10",
+/// so dithered exposures of one WCS give Jacobians that differ at ~1e-9 relative). A shared
+/// render pass uses the first one's: κ then differs from an exposure's own by < 1e-8
+/// relative, far below the template table's interpolation error; with equal Jacobians the
+/// shared pass is bit-identical to separate ones.
+bool same_jacobian(const Jacobian& a, const Jacobian& b) {
+  const double scale = std::max({std::abs(a.dudx), std::abs(a.dudy), std::abs(a.dvdx),
+                                 std::abs(a.dvdy)});
+  const double tol = 1e-8 * scale;
+  return std::abs(a.dudx - b.dudx) <= tol && std::abs(a.dudy - b.dudy) <= tol &&
+         std::abs(a.dvdx - b.dvdx) <= tol && std::abs(a.dvdy - b.dvdy) <= tol;
+}
+
 /// Keep a gradient only when it and the value are all finite; otherwise every entry is NaN.
 void finish_gradient(double value, double* gradient, std::size_t size) {
   bool finite = std::isfinite(value);
@@ -173,16 +190,50 @@ Likelihood::Likelihood(std::shared_ptr<const TemplateBank> bank,
     }
     renderers_.push_back(std::move(row));
   }
+  // Exposures whose renders can share a pass: the same PSF transform and (to rounding) the
+  // same Jacobian, e.g. dithered exposures of one PSF. Each joins the first earlier group
+  // it matches.
+  for (std::size_t e = 0; e < exposures_.size(); ++e) {
+    bool joined = false;
+    for (auto& group : render_groups_) {
+      const ExposureStamp& first = exposures_[static_cast<std::size_t>(group[0])];
+      if (first.convolver->same_transform(*exposures_[e].convolver) &&
+          same_jacobian(first.jacobian, exposures_[e].jacobian)) {
+        group.push_back(static_cast<int>(e));
+        joined = true;
+        break;
+      }
+    }
+    if (!joined) render_groups_.push_back({static_cast<int>(e)});
+  }
+}
+
+void Likelihood::render_spectra(const GalaxyParams& params, LikelihoodWorkspace& ws,
+                                int object) const {
+  const GalaxyRenderer* renderers[detail_max_group];
+  RenderWorkspace* workspaces[detail_max_group];
+  for (const auto& group : render_groups_) {
+    for (std::size_t start = 0; start < group.size(); start += detail_max_group) {
+      const std::size_t count = std::min(group.size() - start, detail_max_group);
+      for (std::size_t i = 0; i < count; ++i) {
+        const auto e = static_cast<std::size_t>(group[start + i]);
+        renderers[i] = renderers_[e][static_cast<std::size_t>(object)].get();
+        workspaces[i] = ws.render_[e].get();
+      }
+      GalaxyRenderer::render_spectra(params, renderers, workspaces, static_cast<int>(count),
+                                     Components::both);
+    }
+  }
 }
 
 FluxNormalEquations Likelihood::normal_equations(const GalaxyParams& params,
                                                  LikelihoodWorkspace& ws, int object) const {
   FluxNormalEquations eq;
   eq.data_chi2 = data_chi2_;
+  render_spectra(params, ws, object);
   for (std::size_t e = 0; e < exposures_.size(); ++e) {
     RenderWorkspace& rw = *ws.render_[e];
     if (uniform_weight_[e] > 0.0) {
-      renderers_[e][object]->render_spectrum(params, rw, Components::both);
       const Eigen::Index size = static_cast<Eigen::Index>(parseval_[e].size());
       const ConstArray disc(reinterpret_cast<const double*>(rw.spectrum(0)), size);
       const ConstArray bulge(reinterpret_cast<const double*>(rw.spectrum(1)), size);
@@ -195,7 +246,9 @@ FluxNormalEquations Likelihood::normal_equations(const GalaxyParams& params,
       eq.fisher[1][1] += w * (c * bulge * bulge).sum();
       continue;
     }
-    renderers_[e][object]->render(params, rw, Components::both);
+    const PSFConvolver& convolver = *exposures_[e].convolver;
+    convolver.inverse_fft(rw.spectrum(0), rw.image(0));
+    convolver.inverse_fft(rw.spectrum(1), rw.image(1));
     const Eigen::Index pixels = static_cast<Eigen::Index>(weighted_data_[e].size());
     const ConstArray disc(rw.image(0), pixels), bulge(rw.image(1), pixels);
     const ConstArray w(exposures_[e].weight.data(), pixels);
@@ -232,25 +285,47 @@ void Likelihood::model(const GalaxyParams* params, const double* fluxes, int e,
 
 double Likelihood::joint(const GalaxyParams* params, const double* fluxes,
                          LikelihoodWorkspace& ws) const {
+  // The group model of each exposure, object by object (each object's renders shared
+  // between the exposures that can share them): its half-spectrum where the weight is
+  // uniform, its image otherwise.
+  for (std::size_t e = 0; e < exposures_.size(); ++e) {
+    if (uniform_weight_[e] > 0.0) {
+      std::fill(ws.spectrum_[e].begin(), ws.spectrum_[e].end(), 0.0);
+    } else {
+      std::fill(ws.model_[e].begin(), ws.model_[e].end(), 0.0);
+    }
+  }
+  for (int k = 0; k < objects_; ++k) {
+    render_spectra(params[k], ws, k);
+    for (std::size_t e = 0; e < exposures_.size(); ++e) {
+      RenderWorkspace& rw = *ws.render_[e];
+      if (uniform_weight_[e] > 0.0) {
+        const Eigen::Index size = static_cast<Eigen::Index>(parseval_[e].size());
+        Eigen::Map<Eigen::ArrayXd> model(ws.spectrum_[e].data(), size);
+        model += fluxes[2 * k] * ConstArray(reinterpret_cast<const double*>(rw.spectrum(0)), size) +
+                 fluxes[2 * k + 1] * ConstArray(reinterpret_cast<const double*>(rw.spectrum(1)), size);
+        continue;
+      }
+      const PSFConvolver& convolver = *exposures_[e].convolver;
+      convolver.inverse_fft(rw.spectrum(0), rw.image(0));
+      convolver.inverse_fft(rw.spectrum(1), rw.image(1));
+      const Eigen::Index pixels = static_cast<Eigen::Index>(ws.model_[e].size());
+      Eigen::Map<Eigen::ArrayXd> m(ws.model_[e].data(), pixels);
+      m += fluxes[2 * k] * ConstArray(rw.image(0), pixels) +
+           fluxes[2 * k + 1] * ConstArray(rw.image(1), pixels);
+    }
+  }
   double chi2 = 0.0;
   for (std::size_t e = 0; e < exposures_.size(); ++e) {
     if (uniform_weight_[e] > 0.0) {
-      // The group model's half-spectrum, then its χ² terms by Parseval.
+      // The χ² terms of the model's half-spectrum by Parseval.
       const Eigen::Index size = static_cast<Eigen::Index>(parseval_[e].size());
-      Eigen::Map<Eigen::ArrayXd> model(ws.spectrum_[e].data(), size);
-      model.setZero();
-      RenderWorkspace& rw = *ws.render_[e];
-      for (int k = 0; k < objects_; ++k) {
-        renderers_[e][k]->render_spectrum(params[k], rw, Components::both);
-        model += fluxes[2 * k] * ConstArray(reinterpret_cast<const double*>(rw.spectrum(0)), size) +
-                 fluxes[2 * k + 1] * ConstArray(reinterpret_cast<const double*>(rw.spectrum(1)), size);
-      }
+      const ConstArray model(ws.spectrum_[e].data(), size);
       const ConstArray c(parseval_[e].data(), size), dc(data_spectrum_[e].data(), size);
       chi2 += -2.0 * (c * dc * model).sum() + uniform_weight_[e] * (c * model * model).sum();
       continue;
     }
-    std::vector<double>& buffer = ws.model_[e];
-    model(params, fluxes, static_cast<int>(e), ws, buffer.data());
+    const std::vector<double>& buffer = ws.model_[e];
     const Eigen::Index pixels = static_cast<Eigen::Index>(buffer.size());
     const ConstArray m(buffer.data(), pixels), w(exposures_[e].weight.data(), pixels);
     const ConstArray wd(weighted_data_[e].data(), pixels);

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <string>
 
 #include "fftw_plans.hpp"
@@ -204,6 +205,25 @@ PSFConvolver::~PSFConvolver() = default;
 
 double PSFConvolver::support_fraction() const {
   return candidates_ ? static_cast<double>(frequency_count()) / candidates_ : 0.0;
+}
+
+bool PSFConvolver::same_transform(const PSFConvolver& other) const {
+  if (this == &other) return true;
+  // Bitwise, so that a shared render pass is exactly what each would do alone.
+  const auto same_bits = [](const std::vector<std::complex<double>>& a,
+                            const std::vector<std::complex<double>>& b) {
+    return a.size() == b.size() &&
+           (a.empty() || std::memcmp(a.data(), b.data(), a.size() * sizeof(a[0])) == 0);
+  };
+  const auto same_runs = [](const FrequencyRun& a, const FrequencyRun& b) {
+    return a.my == b.my && a.mx0 == b.mx0 && a.bin0 == b.bin0 && a.length == b.length;
+  };
+  return config_.stamp_size == other.config_.stamp_size &&
+         config_.oversampling == other.config_.oversampling &&
+         config_.pixel_response == other.config_.pixel_response &&
+         separate_bulge_ == other.separate_bulge_ && runs_.size() == other.runs_.size() &&
+         std::equal(runs_.begin(), runs_.end(), other.runs_.begin(), same_runs) &&
+         same_bits(weights_[0], other.weights_[0]) && same_bits(weights_[1], other.weights_[1]);
 }
 
 void PSFConvolver::inverse_fft(std::complex<double>* spectrum, double* image) const {

@@ -56,8 +56,13 @@ inline void accumulate_pair(double* out, __m256d v, __m256d z) {
   _mm256_storeu_pd(out, _mm256_add_pd(_mm256_loadu_pd(out), _mm256_mul_pd(v, z)));
 }
 
-template <bool Disc, bool Bulge>
-void run_loop(const KernelInputs& in) {
+template <bool Disc, bool Bulge, int Count>
+struct Avx2Loop {
+  static void run(const KernelInputs& in);
+};
+
+template <bool Disc, bool Bulge, int Count>
+void Avx2Loop<Disc, Bulge, Count>::run(const KernelInputs& in) {
   const __m256d inverse_step = _mm256_set1_pd(in.inverse_step);
   const __m256d top = _mm256_set1_pd(static_cast<double>(in.intervals));
   const __m256d lane = _mm256_set_pd(3.0, 2.0, 1.0, 0.0);
@@ -65,65 +70,64 @@ void run_loop(const KernelInputs& in) {
   std::size_t p = 0;
   for (std::size_t r = 0; r < in.run_count; ++r) {
     const FrequencyRun& run = in.runs[r];
-    const RunContext context = run_context(in, run, p, Disc, Bulge);
+    const RunContext context = run_context<Count>(in, run, p, Disc, Bulge);
     const __m256d va = _mm256_set1_pd(context.a), vb = _mm256_set1_pd(context.b);
     const __m256d vc = _mm256_set1_pd(context.c);
-    const __m256d ey = _mm256_set_pd(context.eyi, context.eyr, context.eyi, context.eyr);
-    const double* ex = context.ex;
+    __m256d ey[Count];
+    for (int e = 0; e < Count; ++e)
+      ey[e] = _mm256_set_pd(context.eyi[e], context.eyr[e], context.eyi[e], context.eyr[e]);
     const double* w_d = context.w_d;
     const double* w_b = context.w_b;
-    double* od = context.od;
-    double* ob = context.ob;
     const double mx0 = context.mx0;
     int j = 0;
     for (; j + 4 <= run.length; j += 4) {
       const __m256d mx = _mm256_add_pd(_mm256_set1_pd(mx0), _mm256_add_pd(_mm256_set1_pd(j), lane));
       const __m256d kappa =
           _mm256_sqrt_pd(_mm256_add_pd(_mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(va, mx), vb), mx), vc));
-      // Phases of frequencies j, j+1 (h01) and j+2, j+3 (h23): ex × ey.
-      const __m256d h01 = complex_multiply(_mm256_loadu_pd(ex + 2 * j), ey);
-      const __m256d h23 = complex_multiply(_mm256_loadu_pd(ex + 2 * j + 4), ey);
-      __m256d zd01 = _mm256_setzero_pd(), zd23 = _mm256_setzero_pd();
-      __m256d vd, vb;
-      interpolate4(in.table, kappa, inverse_step, top, vd, vb);
-      if constexpr (Disc) {
-        const __m256d v = vd;
-        zd01 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j), h01);
-        zd23 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j + 4), h23);
-        accumulate_pair(od + 2 * j, _mm256_permute4x64_pd(v, 0b01010000), zd01);
-        accumulate_pair(od + 2 * j + 4, _mm256_permute4x64_pd(v, 0b11111010), zd23);
-      }
-      if constexpr (Bulge) {
-        const __m256d v = vb;
-        __m256d zb01, zb23;
-        if (Disc && shared_psf) {
-          zb01 = zd01;
-          zb23 = zd23;
-        } else {
-          zb01 = complex_multiply(_mm256_loadu_pd(w_b + 2 * j), h01);
-          zb23 = complex_multiply(_mm256_loadu_pd(w_b + 2 * j + 4), h23);
+      __m256d vd, vbulge;
+      interpolate4(in.table, kappa, inverse_step, top, vd, vbulge);
+      // The template values of frequencies j..j+3, duplicated onto (re, im) of each pair.
+      const __m256d vd01 = _mm256_permute4x64_pd(vd, 0b01010000);
+      const __m256d vd23 = _mm256_permute4x64_pd(vd, 0b11111010);
+      const __m256d vb01 = _mm256_permute4x64_pd(vbulge, 0b01010000);
+      const __m256d vb23 = _mm256_permute4x64_pd(vbulge, 0b11111010);
+      for (int e = 0; e < Count; ++e) {
+        const double* ex = context.ex[e];
+        // Phases of frequencies j, j+1 (h01) and j+2, j+3 (h23): ex × ey.
+        const __m256d h01 = complex_multiply(_mm256_loadu_pd(ex + 2 * j), ey[e]);
+        const __m256d h23 = complex_multiply(_mm256_loadu_pd(ex + 2 * j + 4), ey[e]);
+        __m256d zd01 = _mm256_setzero_pd(), zd23 = _mm256_setzero_pd();
+        if constexpr (Disc) {
+          double* od = context.od[e];
+          zd01 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j), h01);
+          zd23 = complex_multiply(_mm256_loadu_pd(w_d + 2 * j + 4), h23);
+          accumulate_pair(od + 2 * j, vd01, zd01);
+          accumulate_pair(od + 2 * j + 4, vd23, zd23);
         }
-        accumulate_pair(ob + 2 * j, _mm256_permute4x64_pd(v, 0b01010000), zb01);
-        accumulate_pair(ob + 2 * j + 4, _mm256_permute4x64_pd(v, 0b11111010), zb23);
+        if constexpr (Bulge) {
+          double* ob = context.ob[e];
+          __m256d zb01, zb23;
+          if (Disc && shared_psf) {
+            zb01 = zd01;
+            zb23 = zd23;
+          } else {
+            zb01 = complex_multiply(_mm256_loadu_pd(w_b + 2 * j), h01);
+            zb23 = complex_multiply(_mm256_loadu_pd(w_b + 2 * j + 4), h23);
+          }
+          accumulate_pair(ob + 2 * j, vb01, zb01);
+          accumulate_pair(ob + 2 * j + 4, vb23, zb23);
+        }
       }
     }
     // The remaining frequencies of the run, exactly as the scalar loop does them.
-    for (; j < run.length; ++j) accumulate_frequency<Disc, Bulge>(in, context, j);
+    for (; j < run.length; ++j) accumulate_frequency<Disc, Bulge, Count>(in, context, j);
     p += static_cast<std::size_t>(run.length);
   }
 }
 
 }  // namespace
 
-void accumulate_avx2(const KernelInputs& in) {
-  if (in.out_disc && in.out_bulge) {
-    run_loop<true, true>(in);
-  } else if (in.out_disc) {
-    run_loop<true, false>(in);
-  } else if (in.out_bulge) {
-    run_loop<false, true>(in);
-  }
-}
+void accumulate_avx2(const KernelInputs& in) { dispatch<Avx2Loop>(in); }
 
 bool avx2_available() { return __builtin_cpu_supports("avx2"); }
 

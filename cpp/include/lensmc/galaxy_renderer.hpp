@@ -63,6 +63,18 @@ class GalaxyRenderer {
   void render_spectrum(const GalaxyParams& params, RenderWorkspace& workspace,
                        Components which = Components::both) const;
 
+  /// render_spectrum for `count` renderers at once, into workspaces[i] for renderers[i]
+  /// (distinct workspaces). The renderers must share the template bank, a PSF transform of
+  /// identical content (PSFConvolver::same_transform) and the Jacobian: the galaxy's size and
+  /// shape on the Fourier grid (κ and the template values, most of the loop's work) are then
+  /// computed once per frequency, from renderers[0]'s Jacobian, and only the phases of each
+  /// renderer's position differ. Each spectrum is bit-identical to render_spectrum of its own
+  /// renderer when the Jacobians are equal. Throws InvalidArgument as render() does, and
+  /// ("renderers: ...") if the stamp sizes or PSF supports differ.
+  static void render_spectra(const GalaxyParams& params, const GalaxyRenderer* const* renderers,
+                             RenderWorkspace* const* workspaces, int count,
+                             Components which = Components::both);
+
   /// The adjoint of render_spectrum, for gradients of pixel sums without derivative images.
   ///
   /// `adjoint` is G(k) = c_k conj(R̂(k)) on the N × (N/2 + 1) half-spectrum, where R̂ is the
@@ -90,6 +102,8 @@ class GalaxyRenderer {
   const TemplateBank& bank() const { return *bank_; }
 
  private:
+  void check_params(const GalaxyParams& params, const RenderWorkspace& workspace) const;
+
   std::shared_ptr<const TemplateBank> bank_;
   std::shared_ptr<const PSFConvolver> convolver_;
   Jacobian jacobian_;

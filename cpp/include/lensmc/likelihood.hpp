@@ -119,7 +119,15 @@ class Likelihood {
   void model(const GalaxyParams* params, const double* fluxes, int e, LikelihoodWorkspace& ws,
              double* out) const;
 
+ /// Exposures rendered in one shared pass (GalaxyRenderer::render_spectra): groups of
+  /// exposure indices with the same PSF transform and the same Jacobian (to 1e-8 of its
+  /// largest entry), in exposure order. A group of one renders alone.
+  const std::vector<std::vector<int>>& render_groups() const { return render_groups_; }
+
  private:
+  /// The disc and bulge half-spectra of object `object` in every exposure's workspace.
+  void render_spectra(const GalaxyParams& params, LikelihoodWorkspace& ws, int object) const;
+
   std::shared_ptr<const TemplateBank> bank_;
   std::vector<ExposureStamp> exposures_;
   std::vector<std::vector<double>> weighted_data_;              // W D per exposure
@@ -130,6 +138,8 @@ class Likelihood {
   std::vector<std::vector<double>> data_spectrum_;
   std::vector<std::vector<double>> parseval_;
   std::vector<std::vector<std::unique_ptr<GalaxyRenderer>>> renderers_;  // [exposure][object]
+  // Exposures whose renders share one pass (same PSF transform and Jacobian), in order.
+  std::vector<std::vector<int>> render_groups_;
   Prior prior_;
   int objects_ = 0;
   long unmasked_ = 0;

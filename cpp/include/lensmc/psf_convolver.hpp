@@ -100,6 +100,11 @@ class PSFConvolver {
   const std::vector<std::complex<double>>& weights(int component) const {
     return weights_[separate_bulge_ ? component : 0];
   }
+  /// True when `other` renders exactly as this one does: the same stamp size, oversampling,
+  /// pixel response, support and PSF weights, bit for bit (e.g. two exposures' convolvers
+  /// built from the same PSF image). Such convolvers can share a render pass
+  /// (GalaxyRenderer::render_spectra). O(support) comparisons.
+  bool same_transform(const PSFConvolver& other) const;
   /// Inverse real FFT of the folded half-spectrum `spectrum` (N × (N/2+1), destroyed) into
   /// `image` (N × N, row-major). Both must come from a RenderWorkspace of this convolver.
   void inverse_fft(std::complex<double>* spectrum, double* image) const;
