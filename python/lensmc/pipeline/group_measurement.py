@@ -9,7 +9,9 @@ first object id), so its rows do not depend on where, when or next to what it ru
 Per group and exposure (paper Sect. 2.4): the stamp side follows the object's size
 (:mod:`.stamp_sizing`); the mask combines the user's mask and the segments of other
 groups, dilated by one pixel, the local median background is subtracted and the noise
-estimated after masking (:mod:`.stamps`); the local WCS Jacobian comes from 9 points on a
+estimated after masking (:mod:`.stamps`), and the fitted model's own light on the
+background pixels is added back before a second fit (:mod:`.background_refit`,
+``PipelineConfig.background_refit``); the local WCS Jacobian comes from 9 points on a
 0.3" grid by least squares, in the tangent plane at the group centre; the PSF is the
 exposure's PSF model at the group centre (:mod:`.psf_cache`; where the model is not valid
 that exposure is left out and the rows are flagged PSF_INVALID); each exposure's own
@@ -35,6 +37,7 @@ from .psf_cache import ConvolverCache
 from .psf_models import PSFInvalidError
 from .rows import flag_rows, measured_row
 from .stamp_sizing import choose_stamp, psf_radii
+from .background_refit import model_background, restore_background
 from .stamps import cut_stamp
 from .tasks import GroupTask
 
@@ -153,10 +156,11 @@ def _group_segments(exposure, xs, ys):
 
 def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
     """Every exposure's stamp of the group: (engine exposures, unmasked fractions,
-    exposures covering the centre, stamp side or None, PSF_INVALID or 0)."""
+    exposures covering the centre, stamp side or None, PSF_INVALID or 0, and per engine
+    exposure its (StampData, convolver, jacobian, positions))."""
     cat, config = context.catalogue, context.config
     ra0, dec0 = _group_centre(ra, dec)
-    stamps, unmasked, covered, n, psf_flag = [], [], 0, None, 0
+    stamps, unmasked, covered, n, psf_flag, parts = [], [], 0, None, 0, []
     for e, exposure in enumerate(context.exposures):
         xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
                   for v in exposure.wcs.world_to_pixel_values(ra, dec))
@@ -188,8 +192,24 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
             psf_flag = PIPELINE_FLAGS["PSF_INVALID"]
             continue
         stamps.append(Exposure(stamp.data, stamp.weight, convolver, jacobian, positions))
+        parts.append((stamp, convolver, jacobian, positions))
         unmasked.append(stamp.unmasked_fraction)
-    return stamps, unmasked, covered, n, psf_flag
+    return stamps, unmasked, covered, n, psf_flag, parts
+
+
+def _refit_background(context: WorkerContext, stamps: List[Exposure], parts: List[Any],
+                      ids: List[int], results: List[Any]) -> List[Any]:
+    """Fit again with the fitted model's light on the background pixels added back
+    (:mod:`.background_refit`); the first results if there is nothing to correct."""
+    offsets = model_background(stamps, [p[0].background_pixels for p in parts],
+                               results, context.bank, context.measure_config.prior)
+    if offsets is None or not any(offsets):
+        return results
+    restored = []
+    for (stamp, convolver, jacobian, positions), level in zip(parts, offsets):
+        restored.append(Exposure(restore_background(stamp.data, stamp.weight, level),
+                                 stamp.weight, convolver, jacobian, positions))
+    return measure_group(restored, ids, context.bank, context.measure_config)
 
 
 def _frames(context: WorkerContext) -> int:
@@ -235,14 +255,17 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
         flag_rows([rows[k] for k in np.flatnonzero(~on)], off_image)
         kept = [int(k) for k in np.flatnonzero(on)]
         measured = [members[k] for k in kept]
-        stamps, unmasked, covered, n, psf_flag = _stamps(context, measured, ra[on], dec[on])
+        stamps, unmasked, covered, n, psf_flag, parts = _stamps(context, measured, ra[on],
+                                                                dec[on])
         if covered == 0 or not stamps:
             flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else \
                 psf_flag or MEASUREMENT_FLAGS["NO_DATA"]
             flag_rows([rows[k] for k in kept], flag | task.flags, n or 0)
             return GroupResult(task.task_id, rows, chains)
-        results = measure_group(stamps, [engine_id(ids[k]) for k in kept], context.bank,
-                                context.measure_config)
+        engine_ids = [engine_id(ids[k]) for k in kept]
+        results = measure_group(stamps, engine_ids, context.bank, context.measure_config)
+        if context.config.background_refit:
+            results = _refit_background(context, stamps, parts, engine_ids, results)
         for k, m, i in zip(kept, results, measured):
             r = rows[k] = measured_row(m, cat, i, task.group_id, task.group_size,
                                        context.zero_point, task.flags | psf_flag, len(stamps),

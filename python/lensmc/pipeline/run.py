@@ -71,6 +71,10 @@ class PipelineConfig:
         Side of the sky tiles sent to the workers, arcsec (:mod:`.tiles`); None: the whole
         field is one tile. Decides only how the work is cut, never the rows, so it is
         left out of the checkpoint's fingerprint.
+    background_refit : bool
+        Fit each group a second time with its fitted model's light on the background
+        pixels added back to the data (:mod:`.background_refit`): removes a bias of the
+        local background estimate (m ~ +1.5e-3 at nominal noise), at twice the cost.
     """
 
     r_friend: float = 1.0
@@ -81,6 +85,7 @@ class PipelineConfig:
     jacobian_grid: float = 0.3
     pixel_scale: Optional[float] = None
     tile_size: Optional[float] = 60.0
+    background_refit: bool = True
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""

@@ -14,6 +14,7 @@ grouped-data median, interpolated within the integer bin that holds it.
 """
 
 from dataclasses import dataclass
+from typing import Optional
 
 import numpy as np
 from astropy.stats import sigma_clip
@@ -34,6 +35,8 @@ class StampData:
     unmasked_fraction: float
     background: float      # e-/s per pixel, subtracted
     noise: float           # e-/s per pixel
+    #: The pixels the background was estimated from (boolean, the stamp's shape).
+    background_pixels: Optional[np.ndarray] = None
 
 
 def window(array, x0, y0, n, fill):
@@ -141,4 +144,5 @@ def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
         return None
     return StampData(data=np.ascontiguousarray(data), weight=np.ascontiguousarray(weight),
                      origin=(x0, y0), unmasked_fraction=float(usable.mean()),
-                     background=float(median * factor), noise=float(std * factor))
+                     background=float(median * factor), noise=float(std * factor),
+                     background_pixels=background_pixels)
