@@ -15,7 +15,7 @@ from astropy.wcs import WCS
 import lensmc
 from lensmc.measure import Exposure, measure_group, model_images
 from lensmc.pipeline import PipelineConfig, measure_catalogue
-from lensmc.pipeline.background_refit import model_background, restore_background
+from lensmc.pipeline.background_refit import median_shift, model_background, restore_background
 from lensmc.pipeline.inputs import ExposureInput, PSFInput
 from lensmc.pipeline.stamps import cut_stamp
 
@@ -61,13 +61,34 @@ def test_model_light_on_the_background_pixels_is_what_the_median_took(setup, ban
         stamp = cut_stamp(exposure, C, C, N, {1}, 1.0)
         stamped = Exposure(stamp.data, stamp.weight, convolver, JACOBIAN, [(C, C)])
         results = measure_group([stamped], [1], bank, fast_map())
-        (offset,) = model_background([stamped], [stamp.background_pixels], results, bank)
+        (offset,) = model_background([stamped], [stamp.background_pixels], [stamp.noise],
+                                     results, bank)
         raw.append(stamp.background - SKY)
         corrected.append(stamp.background - offset - SKY)
     # Without the correction the level is too high by several hundredths of sigma ...
     assert np.mean(raw) > 0.03
-    # ... with it, by less than a tenth of that.
-    assert abs(np.mean(corrected)) < 0.1 * np.mean(raw)
+    # ... with it, by a fraction of that (two draws leave second-order noise of ~0.005;
+    # the formula itself is checked against many draws below).
+    assert abs(np.mean(corrected)) < 0.25 * np.mean(raw)
+
+
+def test_median_shift_is_that_of_the_clipped_median_of_noisy_pixels():
+    """Against astropy's sigma-clipped median of many noise draws: a faint wing (the mean
+    of the signal) and a few bright pixels (one rank each, not their value)."""
+    from astropy.stats import sigma_clip
+
+    rng = np.random.default_rng(3)
+    r = np.hypot(*np.indices((60, 60)) - 30.0)
+    signal = 0.4 * np.exp(-r / 6.0)
+    signal[:3, :3] = 50.0  # 9 bright pixels
+    draws = [np.median(sigma_clip(signal.ravel() + rng.standard_normal(signal.size),
+                                  sigma=3.0, maxiters=5, masked=False))
+             for _ in range(300)]
+    expected = np.mean(draws)
+    assert median_shift(signal, 1.0) == pytest.approx(expected, abs=0.003)
+    assert median_shift(signal, 1.0) < 0.5 * np.mean(signal)
+    faint = 0.01 * signal[signal < 1]
+    assert median_shift(faint, 1.0) == pytest.approx(np.mean(faint), rel=1e-3)
 
 
 def test_restore_background_keeps_masked_pixels():
@@ -81,7 +102,7 @@ def test_model_background_needs_finite_estimates(setup, bank):
     convolver, _, _ = setup
     stamped = Exposure(np.zeros((N, N)), np.ones((N, N)), convolver, JACOBIAN, [(C, C)])
     bad = {"map": [np.nan] * 7}
-    assert model_background([stamped], [np.ones((N, N), bool)], [bad], bank) is None
+    assert model_background([stamped], [np.ones((N, N), bool)], [1.0], [bad], bank) is None
 
 
 def test_pipeline_fits_again_with_the_model_light_added_back(setup, bank, monkeypatch):

@@ -202,6 +202,7 @@ def _refit_background(context: WorkerContext, stamps: List[Exposure], parts: Lis
     """Fit again with the fitted model's light on the background pixels added back
     (:mod:`.background_refit`); the first results if there is nothing to correct."""
     offsets = model_background(stamps, [p[0].background_pixels for p in parts],
+                               [p[0].noise for p in parts],
                                results, context.bank, context.measure_config.prior)
     if offsets is None or not any(offsets):
         return results
