@@ -165,9 +165,9 @@ def segment(data, sigma):
         np.zeros(data.shape, dtype=np.int64)
 
 
-def measure(data, weight, position, oid, refit_pixels=None):
-    """(e1, e2, flags) of one object; with `refit_pixels` (the background pixels of the
-    stamp), refitted as the pipeline does with ``PipelineConfig.background_refit``."""
+def measure(data, weight, position, oid, refit=None):
+    """(e1, e2, flags) of one object; with `refit` (the StampData whose data these are),
+    refitted as the pipeline does with ``PipelineConfig.background_refit``."""
     from lensmc.pipeline.background_refit import model_background, restore_background
 
     lensmc = _W["lensmc"]
@@ -177,9 +177,9 @@ def measure(data, weight, position, oid, refit_pixels=None):
                                _W["convolvers"][data.shape[0]], JACOBIAN, [position])
 
     r = lensmc.measure_group([exposure(data)], [oid], _W["bank"], _W["config"])
-    if refit_pixels is not None:
-        (level,) = model_background([exposure(data)], [refit_pixels], r, _W["bank"],
-                                    _W["config"].prior) or [0.0]
+    if refit is not None:
+        (level,) = model_background([exposure(data)], [refit.background_pixels],
+                                    [refit.noise], r, _W["bank"], _W["config"].prior) or [0.0]
         if level:
             r = lensmc.measure_group([exposure(restore_background(data, weight, level))],
                                      [oid], _W["bank"], _W["config"])
@@ -253,8 +253,7 @@ def measure_galaxy(k):
             for name in w["variants"]:
                 data, weight = sources[name]
                 e1, e2, flags = measure(data, weight, position, oid,
-                                        stamp.background_pixels
-                                        if name == "pipeline_refit" else None)
+                                        stamp if name == "pipeline_refit" else None)
                 row[f"{tag}_{name}_e1"], row[f"{tag}_{name}_e2"] = e1, e2
                 row[f"{tag}_{name}_flags"] = flags
             row[f"{tag}_background_error"] = (stamp.background - sky) / sigma
@@ -333,7 +332,7 @@ def analyse(t, scales, variants):
             if s != 0:
                 flags = t[f"{key}_flags"]
                 entry["flagged"] = int(np.count_nonzero(flags))
-            if name != "engine":
+            if name != "engine" and f"{tag}_engine_e1" in t:
                 entry["minus engine"] = twin_bias(t, key, reference=f"{tag}_engine")
             summary[key] = entry
         if s != 0:
