@@ -113,6 +113,9 @@ def add_measure_parser(subparsers):
     fit.add_argument("--star-size-cut", type=float, metavar="ARCSEC",
                      help="zero shear weight unless RE_CIRC, the shear-invariant "
                           "sqrt(ab) size, exceeds this (default 0.15)")
+    fit.add_argument("--calibrate", choices=("none", "metacal"), default="none",
+                     help="metacal: also measure each object's metacalibration response "
+                          "(METACAL_* columns; about 5x the fit's cost; needs GalSim)")
     out = p.add_argument_group("output and running")
     out.add_argument("--output", required=True, metavar="FILE",
                      help="catalogue: FITS binary table, or HDF5 for .h5/.hdf5")
@@ -271,6 +274,7 @@ def run_measure(args):
                          ("noise", "noise"), ("tile_size", "tile_size")):
         if getattr(args, option) is not None:
             setattr(config, name, getattr(args, option))
+    config.calibrate = None if args.calibrate == "none" else args.calibrate
     config.validate()
     detection = DetectionConfig()
     for option, name in (("detect_threshold", "threshold"), ("detect_min_area", "min_area"),

@@ -18,7 +18,7 @@ from .measure import (FLAG_TABLE, FLAGS_VERSION, MEASUREMENT_RECORD, PIPELINE_FL
                       empty_measurement)
 
 __all__ = ["Field", "Column", "Flag", "FIELDS", "COLUMNS", "RESULT_KEYS", "FLAGS",
-           "ENGINE_FLAGS", "PIPELINE_FLAGS", "ALL_FLAGS", "FLAGS_VERSION",
+           "ENGINE_FLAGS", "PIPELINE_FLAGS", "ALL_FLAGS", "FLAGS_VERSION", "METACAL_COLUMNS",
            "PIPELINE_FLAGS_VERSION", "empty_row", "row_from_measurement"]
 
 
@@ -94,6 +94,11 @@ PIPELINE_FLAGS: Dict[str, int] = {f.name: f.bit for f in FLAGS if f.owner == "pi
 #: Every flag's bit, by name (the catalogue's FLAGS header card).
 ALL_FLAGS: Dict[str, int] = {f.name: f.bit for f in FLAGS}
 
+#: The metacalibration columns (pipeline-owned; NaN unless the run calibrates with metacal).
+METACAL_COLUMNS: Tuple[str, ...] = tuple(c.name for c in COLUMNS
+                                         if c.name.startswith("METACAL_"))
+
+
 def _unfilled(column: Column):
     return np.nan if column.dtype.startswith("f") else 0
 
@@ -122,7 +127,8 @@ def empty_row(object_id: int, group_id: int, group_size: int) -> dict:
 
 def row_from_measurement(measurement: Mapping, *, object_id: int, group_id: int,
                          group_size: int, ra: float, dec: float, zero_point: float, nexp: int,
-                         stamp_size: int, unmasked_fraction: float, flags: int = 0) -> dict:
+                         stamp_size: int, unmasked_fraction: float, flags: int = 0,
+                         metacal: Optional[Mapping[str, float]] = None) -> dict:
     """The catalogue row of one measured object.
 
     Parameters
@@ -145,6 +151,9 @@ def row_from_measurement(measurement: Mapping, *, object_id: int, group_id: int,
     flags : int
         Pipeline flags to add to the engine's (NO_FLUX is added here when the fitted flux is
         not positive).
+    metacal : mapping, optional
+        Values of the METACAL_* columns (:data:`METACAL_COLUMNS`) by name; those not given
+        are NaN (the run does not calibrate, or the response failed).
 
     Returns
     -------
@@ -169,6 +178,12 @@ def row_from_measurement(measurement: Mapping, *, object_id: int, group_id: int,
         "UNMASKED_FRACTION": float(unmasked_fraction),
         "FIT_FLAGS": fit_flags,
     }
+    pipeline.update({name: np.nan for name in METACAL_COLUMNS})
+    if metacal:
+        unknown = set(metacal) - set(METACAL_COLUMNS)
+        if unknown:
+            raise KeyError(f"not metacal columns: {sorted(unknown)}")
+        pipeline.update({name: float(value) for name, value in metacal.items()})
     # A pipeline column added to the table without a value here fails loudly (KeyError).
     return {c.name: (measurement[c.key] if c.source == "engine" else pipeline[c.name])
             for c in COLUMNS}

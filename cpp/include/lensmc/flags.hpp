@@ -42,6 +42,7 @@ enum PipelineFlag : std::uint32_t {
   kFlagPartialCoverage = 1u << 19,    ///< some exposures had no usable stamp
   kFlagNoFlux = 1u << 20,             ///< fitted flux <= 0: MAGNITUDE is NaN
   kFlagPSFInvalid = 1u << 21,         ///< the PSF model is invalid at the position: not measured
+  kFlagMetacalFailed = 1u << 22,      ///< no metacal response: PSF not stably deconvolvable
 };
 
 /// Version of the engine's flag definitions (MeasurementFlag). 2: MASKED_CORE,
@@ -49,7 +50,8 @@ enum PipelineFlag : std::uint32_t {
 inline constexpr int kFlagsVersion = 3;
 /// Version of the pipeline's flag definitions (PipelineFlag).
 /// 3: PSF_INVALID. 4: OFF_IMAGE is decided per object, not by its group's centre.
-inline constexpr int kPipelineFlagsVersion = 4;
+/// 5: METACAL_FAILED.
+inline constexpr int kPipelineFlagsVersion = 5;
 /// The lowest bit a pipeline may use; the engine's flags are all below it.
 inline constexpr std::uint32_t kFirstPipelineFlag = 1u << 16;
 
@@ -112,6 +114,9 @@ inline constexpr FlagSpec kFlagTable[] = {
     {"PSF_INVALID", kFlagPSFInvalid, FlagOwner::pipeline,
      "the PSF model is outside its valid region, non-finite or of non-positive sum at the "
      "position: not measured"},
+    {"METACAL_FAILED", kFlagMetacalFailed, FlagOwner::pipeline,
+     "no metacal response: the PSF cannot be deconvolved stably (aliased, or not smaller "
+     "than the reconvolution PSF) or a metacal fit failed; see the log"},
 };
 
 }  // namespace lensmc

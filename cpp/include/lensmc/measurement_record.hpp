@@ -272,6 +272,18 @@ inline constexpr RecordField kMeasurementRecord[] = {
     record_detail::pipeline("NEXP", "i4", "", "exposures with a usable stamp"),
     record_detail::pipeline("STAMP_SIZE", "i4", "pixel", "side of the stamps"),
     record_detail::pipeline("UNMASKED_FRACTION", "f8", "", "mean usable fraction of the stamps"),
+    // Metacalibration (lensmc.metacal, `lensmc measure --calibrate metacal`): NaN unless
+    // the run calibrates, and where METACAL_FAILED is set.
+    record_detail::pipeline("METACAL_G1", "f8", "",
+                            "metacal: G1 of the unsheared, reconvolved version"),
+    record_detail::pipeline("METACAL_G2", "f8", "",
+                            "metacal: G2 of the unsheared, reconvolved version"),
+    record_detail::pipeline("METACAL_R11", "f8", "", "metacal response dG1/dg1"),
+    record_detail::pipeline("METACAL_R12", "f8", "", "metacal response dG1/dg2"),
+    record_detail::pipeline("METACAL_R21", "f8", "", "metacal response dG2/dg1"),
+    record_detail::pipeline("METACAL_R22", "f8", "", "metacal response dG2/dg2"),
+    record_detail::pipeline("METACAL_PSF_FWHM", "f8", "arcsec",
+                            "metacal: FWHM of the round reconvolution PSF"),
     record_detail::integer("flags", "", "u4", "engine flags (MeasurementFlag bits)",
                            [](const ObjectMeasurement& m) -> std::int64_t { return m.flags; }),
     record_detail::pipeline("FIT_FLAGS", "i8", "", "bit flags, see the FLAGS header card"),

@@ -2,7 +2,8 @@
 
 Catalogue matching to the input truth, star/galaxy separation metrics, and the shear-bias
 analysis of the paper (Sect. 4 and App. E): m and c per component, their split into
-measurement and selection terms, binned bias, and PSF leakage α.
+measurement and selection terms, binned bias, and PSF leakage α; the metacalibration
+ensemble shear ⟨R⟩⁻¹⟨e⟩.
 """
 
 from .bias import (
@@ -19,6 +20,7 @@ from .bias import (
     sheared_ellipticity,
 )
 from .matching import MATCH_RADIUS, CatalogueMatch, match_catalogues
+from .metacal import MetacalShear, metacal_shear
 from .selection import (
     STAR_GALAXY_THRESHOLD,
     ROCCurve,
@@ -34,6 +36,7 @@ __all__ = [
     "BiasSplit",
     "CatalogueMatch",
     "LinearFit",
+    "MetacalShear",
     "PSFLeakage",
     "ROCCurve",
     "ShearBias",
@@ -42,6 +45,7 @@ __all__ = [
     "binned_shear_bias",
     "fit_line",
     "match_catalogues",
+    "metacal_shear",
     "psf_leakage",
     "roc_curve",
     "shear_bias",

@@ -27,6 +27,7 @@ from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Sequence
 import numpy as np
 
 from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
+from ..metacal.pipeline import StampSource, fill_metacal_rows
 from ..rendering import PSFConvolver, TemplateBank
 from .catalogue import PIPELINE_FLAGS, empty_row
 from .inputs import ExposureInput, PSFInput
@@ -157,6 +158,7 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
     cat, config = context.catalogue, context.config
     ra0, dec0 = _group_centre(ra, dec)
     stamps, unmasked, covered, n, psf_flag = [], [], 0, None, 0
+    sources = []  # what each stamp was made of, for metacal
     for e, exposure in enumerate(context.exposures):
         xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
                   for v in exposure.wcs.world_to_pixel_values(ra, dec))
@@ -188,8 +190,10 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
             psf_flag = PIPELINE_FLAGS["PSF_INVALID"]
             continue
         stamps.append(Exposure(stamp.data, stamp.weight, convolver, jacobian, positions))
+        sources.append(StampSource(stamp.data, stamp.weight, context.psfs[e], xc, yc,
+                                   jacobian, positions))
         unmasked.append(stamp.unmasked_fraction)
-    return stamps, unmasked, covered, n, psf_flag
+    return stamps, unmasked, covered, n, psf_flag, sources
 
 
 def _frames(context: WorkerContext) -> int:
@@ -235,7 +239,8 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
         flag_rows([rows[k] for k in np.flatnonzero(~on)], off_image)
         kept = [int(k) for k in np.flatnonzero(on)]
         measured = [members[k] for k in kept]
-        stamps, unmasked, covered, n, psf_flag = _stamps(context, measured, ra[on], dec[on])
+        stamps, unmasked, covered, n, psf_flag, sources = _stamps(context, measured, ra[on],
+                                                                  dec[on])
         if covered == 0 or not stamps:
             flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else \
                 psf_flag or MEASUREMENT_FLAGS["NO_DATA"]
@@ -251,6 +256,9 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
                 chain = np.asarray(m["chain"], dtype=np.float64)
                 if chain.size:
                     chains[r["OBJECT_ID"]] = chain
+        if context.config.calibrate == "metacal":
+            fill_metacal_rows(sources, [engine_id(ids[k]) for k in kept],
+                              [rows[k] for k in kept], context.bank, context.measure_config)
     except Exception as error:  # one bad group must not stop the catalogue
         log.warning("group %d (objects %s) failed: %s", task.group_id, ids, error)
         flag_rows(rows, PIPELINE_FLAGS["MEASUREMENT_ERROR"] | task.flags)

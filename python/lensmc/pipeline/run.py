@@ -71,6 +71,9 @@ class PipelineConfig:
         Side of the sky tiles sent to the workers, arcsec (:mod:`.tiles`); None: the whole
         field is one tile. Decides only how the work is cut, never the rows, so it is
         left out of the checkpoint's fingerprint.
+    calibrate : {None, "metacal"}
+        "metacal": also measure each object's metacalibration response (the METACAL_*
+        columns, :mod:`lensmc.metacal`), at about five times the cost of the fit.
     """
 
     r_friend: float = 1.0
@@ -81,9 +84,12 @@ class PipelineConfig:
     jacobian_grid: float = 0.3
     pixel_scale: Optional[float] = None
     tile_size: Optional[float] = 60.0
+    calibrate: Optional[str] = None
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""
+        if self.calibrate not in (None, "metacal"):
+            raise InvalidArgumentError("calibrate: must be None or 'metacal'")
         if self.noise not in ("background", "weight"):
             raise InvalidArgumentError("noise: must be 'background' or 'weight'")
         if not (int(self.max_group_size) == self.max_group_size and self.max_group_size >= 1):

@@ -1,0 +1,367 @@
+"""Model bias: ring tests on galaxies the model does not describe, with and without metacal.
+
+Run with the repository's ``.venv`` interpreter (it re-executes itself with it if needed)::
+
+    .venv/bin/python benchmarks/model_bias.py                 # default: ~10 min on 2 busy cores
+    .venv/bin/python benchmarks/model_bias.py --quick         # 2 galaxies per family
+    .venv/bin/python benchmarks/model_bias.py --galaxies 16 --snr inf 50 20 --metacal-noisy
+
+For every family below, ``--galaxies`` galaxies are drawn by GalSim (the independent
+renderer), each at 4 orientations (rotated by 0, 45, 90, 135 degrees: ellipticity phases
+1, i, -1, -i, so the intrinsic shapes cancel) under 4 shears (+g, 0), (-g, 0), (0, +g),
+(0, -g) with g = ``--gmag`` (0.05): 16 stamps per galaxy. Stamps are 0.1"/px, 64 px (96 px
+for the largest discs), the PSF is the project's Euclid-like diffraction model
+(``lensmc.simulation.diffraction_psf``: 1.2 m, 30 % obscuration, 3 spiders, 650-950 nm,
+ellipticity (0.03, -0.02)), x3 oversampled; the truth is drawn with that very PSF image
+(so the PSF model is exact and only the galaxy model can be wrong), with the pixel.
+
+Families (disc scale length r_e log-uniform in 0.15-0.45", intrinsic |e| uniform in
+0.1-0.5 at a random angle, B/T = 0.3 where there is a bulge):
+
+* ``matched``: the model itself (disc truncated at 4.5 r_e, n = 1 bulge with r_h = 0.15 r_e
+  truncated at 4.5 r_h), the control;
+* ``untruncated``: an untruncated exponential disc alone;
+* ``sersic``: truncated disc + Sersic bulge with n = 1, 2, 3, 4 in turn and r_h / r_e
+  log-uniform in 0.05-0.5;
+* ``misaligned``: bulge and disc with independent ellipticities and position angles;
+* ``offcentre``: the model's bulge shifted by 0.05-0.15" from the disc centre;
+* ``knots``: disc + 25 % of the light in 30 ``galsim.RandomKnots`` of the disc's size;
+* ``small``: untruncated exponential + n = 2 bulge (B/T 0.2, r_h = 0.3 of the disc's), total
+  half-light radius uniform in 0.08-0.2".
+
+Noise: ``--snr`` levels (default ``inf 50 20``; inf is noiseless; SNR is the optimal
+flux sqrt(sum p^2)/sigma). The noise is shared by the +g and -g stamps of an orientation
+(and so is the fit's seed), which cancels most of its effect on m; c and m still carry
+noise bias, which is what the noisy levels are for.
+
+Measured: the default ``MeasureConfig`` (posterior mean, tempered MCMC) and
+``map_only=True`` (MAP), on the stamp with the true PSF; and the metacal response
+(``lensmc.metacal.metacal_group``, delta = 0.01, Gaussian reconvolution PSF chosen by the
+aliasing rule, 90-degree-rotated fix-noise on noisy stamps) on the noiseless level (and the
+noisy ones with ``--metacal-noisy``), with the same two configs.
+
+Reported per family, SNR and estimator: m1, m2, c1, c2 (1e-3) from the pooled ring
+(m_i = (<e_i>(+g_i) - <e_i>(-g_i)) / 2g - 1, c_i = (<e_i>(+g_i) + <e_i>(-g_i)) / 2, and for
+metacal with <e> replaced by <R>^-1 <e_noshear>, <R> over all the family's stamps), with
+jackknife errors over galaxies; the mean R11, R22; CPU seconds per object. Markdown on
+stdout; everything to ``build/bench-model-bias/model_bias_*.json`` (``--json``); a figure
+with ``--plot FILE``.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BUILD = ROOT / "build" / "bench-model-bias"
+VENV_PYTHON = ROOT / ".venv" / "bin" / "python"
+os.environ.update({k: "1" for k in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")})
+if (VENV_PYTHON.exists() and Path(sys.prefix).resolve() != (ROOT / ".venv").resolve()
+        and __name__ == "__main__"):
+    os.execv(str(VENV_PYTHON), [str(VENV_PYTHON), __file__, *sys.argv[1:]])
+
+import numpy as np  # noqa: E402
+
+PIXEL_SCALE = 0.1
+OVERSAMPLING = 3
+JACOBIAN = np.diag([PIXEL_SCALE, PIXEL_SCALE])
+PSF_E = (0.03, -0.02)
+FAMILIES = ("matched", "untruncated", "sersic", "misaligned", "offcentre", "knots", "small")
+ROTATIONS = 4
+SHEARS = ((1, 0), (-1, 0), (0, 1), (0, -1))  # in units of gmag
+BULGE_B = 2.0 - 0.331  # the template bank's b for n = 1
+
+
+def log(*args):
+    print(*args, file=sys.stderr, flush=True)
+
+
+def make_psf():
+    """The Euclid-like diffraction PSF image (x3, odd, unit sum) of every stamp."""
+    from lensmc.simulation.config import PSFConfig
+    from lensmc.simulation.psf_models import diffraction_psf
+
+    return diffraction_psf(PSFConfig(), PSF_E[0], PSF_E[1], PIXEL_SCALE).image
+
+
+def _model_galaxy(galsim, re, bt, gsp):
+    disc = galsim.Sersic(n=1, scale_radius=re, trunc=4.5 * re, gsparams=gsp)
+    rh = 0.15 * re
+    bulge = galsim.Sersic(n=1, scale_radius=rh / BULGE_B, trunc=4.5 * rh, gsparams=gsp)
+    return disc, bulge
+
+
+def _shape(profile, e):
+    """Our ellipticity e = (a-b)/(a+b) with the semi-major axis kept."""
+    a = abs(e)
+    return profile.shear(g1=e.real, g2=e.imag).dilate(math.sqrt((1 - a) / (1 + a)))
+
+
+def draw_family(family, k, seed):
+    """Galaxy `k` of `family`: (GalSim profile before rotation and shear, r_e for the stamp)."""
+    import galsim
+
+    rng = np.random.default_rng([seed, FAMILIES.index(family), k])
+    gsp = galsim.GSParams(folding_threshold=1e-3, maxk_threshold=1e-4)
+    re = math.exp(rng.uniform(math.log(0.15), math.log(0.45)))
+    e = rng.uniform(0.1, 0.5) * np.exp(2j * rng.uniform(0, math.pi))
+    bt = 0.3
+    disc, bulge = _model_galaxy(galsim, re, bt, gsp)
+    if family == "matched":
+        gal = _shape(galsim.Add([(1 - bt) * disc, bt * bulge]), e)
+    elif family == "untruncated":
+        gal = _shape(galsim.Exponential(scale_radius=re, gsparams=gsp), e)
+    elif family == "sersic":
+        n = 1 + k % 4
+        ratio = math.exp(rng.uniform(math.log(0.05), math.log(0.5)))
+        sersic = galsim.Sersic(n=n, half_light_radius=ratio * re, gsparams=gsp)
+        gal = _shape(galsim.Add([(1 - bt) * disc, bt * sersic]), e)
+    elif family == "misaligned":
+        e_b = rng.uniform(0.0, 0.4) * np.exp(2j * rng.uniform(0, math.pi))
+        gal = galsim.Add([(1 - bt) * _shape(disc, e), bt * _shape(bulge, e_b)])
+    elif family == "offcentre":
+        shift = rng.uniform(0.05, 0.15) * np.exp(1j * rng.uniform(0, 2 * math.pi))
+        gal = galsim.Add([(1 - bt) * _shape(disc, e),
+                          bt * _shape(bulge, e).shift(shift.real, shift.imag)])
+    elif family == "knots":
+        hlr = galsim.Exponential(scale_radius=re).half_light_radius
+        knots = galsim.RandomKnots(30, half_light_radius=hlr, flux=0.25,
+                                   rng=galsim.BaseDeviate(int(rng.integers(1, 2**31))),
+                                   gsparams=gsp)
+        gal = galsim.Add([_shape(galsim.Exponential(scale_radius=re, flux=0.75, gsparams=gsp),
+                                 e), knots])
+    elif family == "small":
+        hlr = rng.uniform(0.08, 0.2)
+        d = galsim.Exponential(half_light_radius=hlr, flux=0.8, gsparams=gsp)
+        b = galsim.Sersic(n=2, half_light_radius=0.3 * hlr, flux=0.2, gsparams=gsp)
+        gal = _shape(galsim.Add([d, b]), e)
+        re = hlr / 1.678
+    else:
+        raise ValueError(family)
+    return gal, re
+
+
+def stamp_size(re):
+    return 64 if 18 * re / PIXEL_SCALE <= 64 else 96
+
+
+def galaxy_job(args):
+    """Every stamp of one galaxy, measured: a dict of arrays (rotation x shear x snr)."""
+    family, k, seed, gmag, snrs, metacal_noisy, psf_image = args
+    import galsim
+
+    import lensmc
+    from lensmc.metacal import MetacalConfig, MetacalStamp, metacal_fit, metacal_versions
+
+    gal, re = draw_family(family, k, seed)
+    n = stamp_size(re)
+    wcs = galsim.JacobianWCS(*JACOBIAN.ravel())
+    psf = galsim.InterpolatedImage(
+        galsim.Image(psf_image, wcs=galsim.JacobianWCS(*(JACOBIAN / OVERSAMPLING).ravel())),
+        x_interpolant="lanczos11")
+    gsp = galsim.GSParams(folding_threshold=1e-3, maxk_threshold=1e-4)
+    bank = lensmc.TemplateBank()
+    conv = lensmc.PSFConvolver(psf_image, stamp_size=n, oversampling=OVERSAMPLING)
+    mcmc = lensmc.MeasureConfig()
+    mcmc.seed = seed
+    map_cfg = lensmc.MeasureConfig()
+    map_cfg.seed = seed
+    map_cfg.map_only = True
+    rng = np.random.default_rng([seed, 99, FAMILIES.index(family), k])
+    centre = (n - 1) / 2.0
+    shape = (len(snrs), ROTATIONS, len(SHEARS))
+    out = {key: np.full(shape + (2,), np.nan) for key in ("e_mcmc", "e_map", "mc_e_mcmc",
+                                                          "mc_e_map")}
+    out.update({key: np.full(shape + (2, 2), np.nan) for key in ("mc_R_mcmc", "mc_R_map")})
+    out["flags"] = np.zeros(shape, dtype=np.int64)
+    cpu = {"fit": 0.0, "metacal": 0.0, "fits": 0, "metacals": 0}
+    for r in range(ROTATIONS):
+        rotated = gal.rotate(r * 45.0 * galsim.degrees)
+        offset = rng.uniform(-0.5, 0.5, 2)
+        images = []
+        for s1, s2 in SHEARS:
+            image = galsim.ImageD(n, n, wcs=wcs)
+            galsim.Convolve(rotated.shear(g1=s1 * gmag, g2=s2 * gmag), psf,
+                            gsparams=gsp).drawImage(image, method="auto", offset=offset)
+            images.append(image.array.copy())
+        unit_norm = math.sqrt(float(np.sum(images[0] ** 2)))
+        for a, snr in enumerate(snrs):
+            noiseless = not math.isfinite(snr)
+            # Noiseless stamps are weighted as if at SNR 1000 (the weight only scales chi^2).
+            flux = (1000.0 if noiseless else snr) / unit_norm
+            noise = [rng.standard_normal((n, n)) for _ in range(2)]  # one per shear axis
+            for s, (s1, s2) in enumerate(SHEARS):
+                data = flux * images[s]
+                if not noiseless:
+                    data = data + noise[0 if s1 else 1]
+                weight = np.ones((n, n))
+                ident = 1000 * k + 10 * r + (0 if s1 else 1)  # shared by +g and -g
+                t0 = time.process_time()
+                exposure = lensmc.Exposure(data, weight, conv, JACOBIAN,
+                                           [(centre + offset[0], centre + offset[1])])
+                m_mcmc = lensmc.measure_group([exposure], [ident], bank, mcmc)[0]
+                m_map = lensmc.measure_group([exposure], [ident], bank, map_cfg)[0]
+                cpu["fit"] += time.process_time() - t0
+                cpu["fits"] += 1
+                out["e_mcmc"][a, r, s] = (m_mcmc["e1"], m_mcmc["e2"])
+                out["e_map"][a, r, s] = (m_map["map"][0], m_map["map"][1])
+                out["flags"][a, r, s] = m_mcmc["flags"]
+                if noiseless or metacal_noisy:
+                    t0 = time.process_time()
+                    stamp = MetacalStamp(data, weight, psf_image, JACOBIAN,
+                                         [(centre + offset[0], centre + offset[1])])
+                    versions = metacal_versions([stamp], [ident],
+                                                MetacalConfig(fix_noise=not noiseless), seed)
+                    for key, cfg in (("mcmc", mcmc), ("map", map_cfg)):
+                        res = metacal_fit(versions, [ident], bank, cfg)[0]
+                        if key == "mcmc":
+                            out["mc_e_mcmc"][a, r, s], out["mc_R_mcmc"][a, r, s] = res.e, res.R
+                        else:
+                            out["mc_e_map"][a, r, s], out["mc_R_map"][a, r, s] = \
+                                res.e_map, res.R_map
+                    cpu["metacal"] += time.process_time() - t0
+                    cpu["metacals"] += 1
+    out["cpu"] = cpu
+    out["re"] = re
+    return family, k, out
+
+
+def ring_bias(e, gmag, R=None):
+    """m1, m2, c1, c2 of a pooled ring: e has shape (galaxies, rotations, 4 shears, 2)."""
+    mean = np.nanmean(e, axis=(0, 1))  # (4 shears, 2)
+    if R is not None:
+        R_mean = np.nanmean(R, axis=(0, 1, 2))
+        mean = np.linalg.solve(R_mean, mean.T).T
+    m1 = (mean[0, 0] - mean[1, 0]) / (2 * gmag) - 1
+    m2 = (mean[2, 1] - mean[3, 1]) / (2 * gmag) - 1
+    c1 = 0.5 * (mean[2, 0] + mean[3, 0])  # e1 under a pure g2 shear, and vice versa
+    c2 = 0.5 * (mean[0, 1] + mean[1, 1])
+    return np.array([m1, m2, c1, c2])
+
+
+def jackknife(e, gmag, R=None):
+    """Ring bias and its jackknife error over galaxies."""
+    full = ring_bias(e, gmag, R)
+    n = e.shape[0]
+    if n < 2:
+        return full, np.full(4, np.nan)
+    parts = np.array([ring_bias(np.delete(e, i, 0), gmag,
+                                None if R is None else np.delete(R, i, 0)) for i in range(n)])
+    err = np.sqrt((n - 1) / n * np.sum((parts - parts.mean(axis=0)) ** 2, axis=0))
+    return full, err
+
+
+def analyse(results, snrs, gmag):
+    rows = []
+    for family in FAMILIES:
+        outs = [o for (f, _, o) in results if f == family]
+        if not outs:
+            continue
+        stack = {key: np.stack([o[key] for o in outs]) for key in outs[0] if key not in
+                 ("cpu", "re")}
+        cpu = {key: sum(o["cpu"][key] for o in outs) for key in outs[0]["cpu"]}
+        for a, snr in enumerate(snrs):
+            for est in ("map", "mcmc"):
+                e = stack[f"e_{est}"][:, a]
+                value, err = jackknife(e, gmag)
+                row = {"family": family, "snr": snr, "estimator": est, "calibrated": False,
+                       "bias": value.tolist(), "error": err.tolist(),
+                       "flagged": float(np.mean(stack["flags"][:, a] != 0)),
+                       "cpu_per_fit": cpu["fit"] / max(cpu["fits"], 1) / 2}
+                rows.append(row)
+                mc_e, mc_R = stack[f"mc_e_{est}"][:, a], stack[f"mc_R_{est}"][:, a]
+                if np.any(np.isfinite(mc_R)):
+                    value, err = jackknife(mc_e, gmag, mc_R)
+                    R_mean = np.nanmean(mc_R, axis=(0, 1, 2))
+                    rows.append({"family": family, "snr": snr, "estimator": est,
+                                 "calibrated": True, "bias": value.tolist(),
+                                 "error": err.tolist(), "R11": float(R_mean[0, 0]),
+                                 "R22": float(R_mean[1, 1]),
+                                 "failed": float(np.mean(~np.isfinite(mc_R[..., 0, 0]))),
+                                 "cpu_per_object": cpu["metacal"] / max(cpu["metacals"], 1),
+                                 "rms_e_added": float(np.nanstd(mc_e - stack[f"e_{est}"][:, a]))})
+    return rows
+
+
+def print_table(rows):
+    print("| family | SNR | estimator | metacal | m1 (1e-3) | m2 (1e-3) | c1 (1e-3) | c2 (1e-3) "
+          "| <R11> | <R22> |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for row in rows:
+        cells = [f"{1e3 * v:+.2f} ± {1e3 * s:.2f}" for v, s in zip(row["bias"], row["error"])]
+        r11 = f"{row['R11']:.4f}" if "R11" in row else ""
+        r22 = f"{row['R22']:.4f}" if "R22" in row else ""
+        snr = "∞" if not math.isfinite(row["snr"]) else f"{row['snr']:g}"
+        est = "MAP" if row["estimator"] == "map" else "mean"
+        print(f"| {row['family']} | {snr} | {est} | {'yes' if row['calibrated'] else 'no'} | "
+              + " | ".join(cells) + f" | {r11} | {r22} |")
+
+
+def plot(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from lensmc.plots import model_bias_axes
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    model_bias_axes(ax, rows)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    log(f"figure: {path}")
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--galaxies", type=int, default=4, help="galaxies per family (4)")
+    parser.add_argument("--quick", action="store_true", help="2 galaxies per family")
+    parser.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
+    parser.add_argument("--snr", nargs="+", type=float, default=[math.inf, 50.0, 20.0])
+    parser.add_argument("--gmag", type=float, default=0.05)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--metacal-noisy", action="store_true",
+                        help="metacal on the noisy levels too (5x the cost there)")
+    parser.add_argument("--json", type=Path)
+    parser.add_argument("--plot", type=Path)
+    args = parser.parse_args(argv)
+    n = 2 if args.quick else args.galaxies
+    log(f"load average at start: {os.getloadavg()}")
+    psf_image = make_psf()
+    jobs = [(f, k, args.seed, args.gmag, tuple(args.snr), args.metacal_noisy, psf_image)
+            for f in args.families for k in range(n)]
+    t0 = time.perf_counter()
+    results = []
+    if args.workers > 1:
+        import multiprocessing
+
+        with ProcessPoolExecutor(args.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for r in pool.map(galaxy_job, jobs):
+                results.append(r)
+                log(f"{r[0]} {r[1]} done at {time.perf_counter() - t0:.0f} s")
+    else:
+        for job in jobs:
+            results.append(galaxy_job(job))
+            log(f"{job[0]} {job[1]} done at {time.perf_counter() - t0:.0f} s")
+    rows = analyse(results, tuple(args.snr), args.gmag)
+    print_table(rows)
+    wall = time.perf_counter() - t0
+    log(f"wall {wall:.0f} s; load average at end: {os.getloadavg()}")
+    path = args.json or BUILD / f"model_bias_n{n}_seed{args.seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"rows": rows, "galaxies": n, "gmag": args.gmag,
+                                "snr": [s if math.isfinite(s) else "inf" for s in args.snr],
+                                "wall_seconds": wall, "load": os.getloadavg()}, indent=1))
+    log(f"results: {path}")
+    if args.plot:
+        plot(rows, args.plot)
+
+
+if __name__ == "__main__":
+    main()
