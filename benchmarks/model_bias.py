@@ -303,18 +303,14 @@ def print_table(rows):
 
 
 def plot(rows, path):
-    import matplotlib
+    from lensmc.plots import plot_model_bias
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from lensmc.plots import model_bias_axes
-
-    fig, ax = plt.subplots(figsize=(8, 4.5))
-    model_bias_axes(ax, rows)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    log(f"figure: {path}")
+    for snr in sorted({r["snr"] for r in rows}, reverse=True):
+        if any(r["calibrated"] for r in rows if r["snr"] == snr):
+            target = path if math.isinf(snr) else path.with_name(
+                f"{path.stem}_snr{snr:g}{path.suffix}")
+            plot_model_bias(rows, target, snr=snr)
+            log(f"figure: {target}")
 
 
 def main(argv=None):
@@ -329,8 +325,18 @@ def main(argv=None):
     parser.add_argument("--metacal-noisy", action="store_true",
                         help="metacal on the noisy levels too (5x the cost there)")
     parser.add_argument("--json", type=Path)
-    parser.add_argument("--plot", type=Path)
+    parser.add_argument("--plot", type=Path, help="figure of m per family (PNG)")
+    parser.add_argument("--from-json", type=Path, help="only re-print and plot a saved run")
     args = parser.parse_args(argv)
+    if args.from_json:
+        saved = json.loads(args.from_json.read_text())
+        rows = saved["rows"]
+        for r in rows:
+            r["snr"] = float(r["snr"])
+        print_table(rows)
+        if args.plot:
+            plot(rows, args.plot)
+        return
     n = 2 if args.quick else args.galaxies
     log(f"load average at start: {os.getloadavg()}")
     psf_image = make_psf()

@@ -36,6 +36,7 @@ __all__ = [
     "plot_chi2_histogram",
     "plot_ellipticity_scatter",
     "plot_mc_plane",
+    "plot_model_bias",
     "plot_residuals",
 ]
 
@@ -336,4 +337,61 @@ def plot_ellipticity_scatter(e_true: npt.ArrayLike, e_meas: npt.ArrayLike, path:
         ax.set_aspect("equal")
         ax.set_xlabel(f"input $\\epsilon_{i + 1}$")
         ax.set_ylabel(f"measured $\\hat\\epsilon_{i + 1}$")
+    return _save(figure, path)
+
+
+def plot_model_bias(rows: Sequence[Mapping[str, Any]], path: PathLike, snr: float = math.inf,
+                    requirement: float = EUCLID_REQUIREMENT[0]) -> Figure:
+    """Multiplicative bias per galaxy family, uncalibrated against metacal-calibrated.
+
+    Parameters
+    ----------
+    rows : sequence of mappings
+        One per (family, SNR, estimator, calibrated) with keys ``family``, ``snr``,
+        ``estimator`` ("map" or "mcmc"), ``calibrated`` (bool), ``bias`` (m1, m2, c1, c2)
+        and ``error`` (their errors), as ``benchmarks/model_bias.py`` writes them.
+    path : str or path-like
+        Output file.
+    snr : float
+        The noise level to show (inf: noiseless).
+    requirement : float
+        Half-width of the shaded ``|m|`` band (default the Euclid requirement 2e-3).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    chosen = [r for r in rows if (float(r["snr"]) == snr or
+                                  (math.isinf(snr) and math.isinf(float(r["snr"]))))]
+    if not chosen:
+        raise InvalidArgumentError(f"rows: none at snr = {snr}")
+    families = list(dict.fromkeys(str(r["family"]) for r in chosen))
+    figure = _new_figure(figsize=(9, 4.5))
+    ax = figure.add_subplot()
+    ax.axhspan(-requirement, requirement, color="0.88", zorder=0,
+               label=f"|m| < {requirement:g}")
+    styles = [("map", False, "C0", "MAP"), ("map", True, "C1", "MAP, metacal"),
+              ("mcmc", False, "C2", "posterior mean"),
+              ("mcmc", True, "C3", "posterior mean, metacal")]
+    width = 0.8 / len(styles)
+    for k, (estimator, calibrated, colour, label) in enumerate(styles):
+        for i, marker in enumerate(_COMPONENT_MARKERS):
+            xs, ms, es = [], [], []
+            for f, family in enumerate(families):
+                for r in chosen:
+                    if (r["family"], r["estimator"], bool(r["calibrated"])) == \
+                            (family, estimator, calibrated):
+                        xs.append(f - 0.4 + (k + 0.25 + 0.5 * i) * width)
+                        ms.append(float(r["bias"][i]))
+                        es.append(float(r["error"][i]))
+            if xs:
+                ax.errorbar(xs, ms, yerr=np.nan_to_num(es), marker=marker, ls="none",
+                            color=colour, label=f"{label}, m{i + 1}")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xticks(range(len(families)), families)
+    ax.set_ylabel("multiplicative bias $m$")
+    ax.set_title("model bias per family" + ("" if math.isinf(snr) else f", SNR {snr:g}")
+                 + (" (noiseless)" if math.isinf(snr) else ""))
+    ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+    ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     return _save(figure, path)

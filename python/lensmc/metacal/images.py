@@ -135,12 +135,13 @@ def pixel_frame_psf(reconvolution: Any, oversampling: int, jacobian: FloatArray,
     size = int(size) | 1
     image = galsim.ImageD(size, size, wcs=_wcs(galsim, jacobian, oversampling))
     reconvolution.drawImage(image, method="no_pixel")
-    array = np.array(image.array, dtype=np.float64)
-    return array / array.sum()
+    array: FloatArray = np.array(image.array, dtype=np.float64)
+    return array / float(array.sum())
 
 
 def _metacal_set(galsim: Any, data: FloatArray, psf: Any, reconvolution: Any,
-                 geometry: StampGeometry, delta: float, types) -> Dict[str, FloatArray]:
+                 geometry: StampGeometry, delta: float,
+                 types: Tuple[str, ...]) -> Dict[str, FloatArray]:
     gsp = _gsparams(galsim)
     wcs = _wcs(galsim, geometry.jacobian)
     offset = _offset(data.shape, geometry.centre)

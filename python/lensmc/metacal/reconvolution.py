@@ -5,10 +5,10 @@ PSF's Fourier transform P̂ against Γ̂ (world frame, k in radians per arcsec):
 
 * **Aliasing.** Pixels of side p sample frequencies up to the Nyquist k_N = π/p; a PSF
   whose transform reaches k_P > k_N (Euclid's VIS is undersampled) folds power from k into
-  2 k_N − k. Only |k| < k_A = 2 k_N − k_P is alias-free, so Γ̂ must be small there:
+  2 k_N − k. Only ``|k| < k_A = 2 k_N − k_P`` is alias-free, so Γ̂ must be small there:
   Γ̂(k_A) ≤ ``alias_threshold``. A PSF with k_P ≥ 2 k_N − k_min (one too close to the pixel
   scale) leaves no usable band at all.
-* **Deconvolution gain.** Γ̂(k) / |P̂(S k)|, the factor by which a sheared version amplifies
+* **Deconvolution gain.** ``Γ̂(k) / |P̂(S k)|``, the factor by which a sheared version amplifies
   the data at k, must stay below ``max_gain`` wherever Γ̂ is not negligible: Γ must be
   larger than the sheared PSF in every direction.
 
@@ -44,9 +44,9 @@ class MetacalConfig:
     alias_threshold : float
         Largest Γ̂ at the edge of the alias-free band.
     psf_threshold : float
-        |P̂| below this (relative to P̂(0)) counts as outside the PSF's band.
+        ``|P̂|`` below this (relative to P̂(0)) counts as outside the PSF's band.
     max_gain : float
-        Largest allowed Γ̂(k) / |P̂(S k)| where Γ̂ > ``gain_floor``.
+        Largest allowed ``Γ̂(k) / |P̂(S k)|`` where Γ̂ > ``gain_floor``.
     gain_floor : float
         Γ̂ below this is negligible for the gain test.
     min_fwhm_ratio : float
@@ -126,7 +126,7 @@ def _spectrum(psf: FloatArray, oversampling: int, scale: float) -> Tuple[FloatAr
 
 def psf_band_limit(psf: FloatArray, oversampling: int, scale: float,
                    threshold: float = 1e-3) -> float:
-    """The largest |k| (rad/arcsec) at which |P̂| (no pixel) exceeds `threshold`.
+    """The largest ``|k|`` (rad/arcsec) at which ``|P̂|`` (no pixel) exceeds `threshold`.
 
     Parameters
     ----------
@@ -163,7 +163,7 @@ def choose_reconvolution(psf: FloatArray, oversampling: int, scale: float,
         Oversampled pixel-frame PSF image without the pixel response, unit sum.
     oversampling : int
     scale : float
-        Native pixel scale, arcsec (sqrt |det J|).
+        Native pixel scale, arcsec (``sqrt |det J|``).
     config : MetacalConfig
 
     Returns

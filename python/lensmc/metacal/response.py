@@ -79,7 +79,7 @@ class MetacalStamp:
 
     @property
     def scale(self) -> float:
-        """Native pixel scale sqrt |det J|, arcsec."""
+        """Native pixel scale ``sqrt |det J|``, arcsec."""
         return math.sqrt(abs(float(np.linalg.det(self.jacobian))))
 
 
@@ -236,7 +236,7 @@ def _gamma_size(fwhm: float, stamp: MetacalStamp) -> int:
 
 def _precise(config: MeasureConfig, tolerance: float) -> MeasureConfig:
     """A copy of `config` whose optimisers stop at `tolerance` at most."""
-    copy = config_from_dict(config_to_dict(config))
+    copy: MeasureConfig = config_from_dict(config_to_dict(config))
     copy.optimiser.tolerance = min(copy.optimiser.tolerance, tolerance)
     copy.optimiser.gradient_tolerance = min(copy.optimiser.gradient_tolerance, tolerance)
     return copy
