@@ -389,9 +389,11 @@ def plot_model_bias(rows: Sequence[Mapping[str, Any]], path: PathLike, snr: floa
                             color=colour, label=f"{label}, m{i + 1}")
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xticks(range(len(families)), families)
+    # Linear within the requirement, logarithmic beyond: percent-level and 1e-4-level biases
+    # on one axis.
+    ax.set_yscale("symlog", linthresh=requirement)
     ax.set_ylabel("multiplicative bias $m$")
     ax.set_title("model bias per family" + ("" if math.isinf(snr) else f", SNR {snr:g}")
                  + (" (noiseless)" if math.isinf(snr) else ""))
-    ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
     ax.legend(fontsize="x-small", loc="upper left", bbox_to_anchor=(1.02, 1.0))
     return _save(figure, path)
