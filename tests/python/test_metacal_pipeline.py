@@ -59,3 +59,20 @@ def test_a_psf_too_sharp_for_the_pixels_is_flagged_not_calibrated(field, bank):
     assert np.all(flags & FAILED)
     assert np.all(np.isnan(np.asarray(table["METACAL_R11"])))
     assert np.all(np.isfinite(np.asarray(table["G1"])[(flags & ~FAILED) == 0]))
+
+
+def test_cli_calibrate_metacal_writes_the_response_columns(field, tmp_path, capsys):
+    from lensmc.cli import main
+    from lensmc.pipeline import read_catalogue_file
+
+    result = field[0]
+    images = [a for f in result.exposures for a in ("--image", str(f.image))]
+    output = tmp_path / "shear.fits"
+    status = main(["measure", *images, "--psf", str(result.psfs[0]), "--catalog",
+                   str(result.truth_path), "--output", str(output), "--fast", "--no-progress",
+                   "--calibrate", "metacal"])
+    assert status == 0
+    table = read_catalogue_file(output)
+    resolved = np.asarray(table["RE"]) > 0.1
+    assert np.all(np.isfinite(np.asarray(table["METACAL_R11"])[resolved]))
+    assert not np.any(np.asarray(table["FIT_FLAGS"]) & FAILED)
