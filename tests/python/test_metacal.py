@@ -165,3 +165,26 @@ def test_metacal_shear_inverts_the_mean_response_and_skips_nan():
     np.testing.assert_allclose(result.g, [0.02 / 1.0, 0.01 / 1.0])
     with pytest.raises(InvalidArgumentError, match="R"):
         metacal_shear(e, R[:2])
+
+
+def test_selection_response_of_a_cut_on_the_sheared_ellipticity():
+    # Candidates with Gaussian e1 (σ = 0.2); the cut keeps e1 > 0, evaluated on each
+    # version's e1 = e1 ± δ. Analytically d<e1 | e1 > t>/dt at t = 0 is 4 φ(0)² σ/σ = 2/π,
+    # and the version +δ lowers the threshold by δ: R_S11 = -2/π. e2 is untouched.
+    from lensmc.calibration import selection_response
+
+    rng = np.random.default_rng(5)
+    n, delta = 400_000, 0.01
+    e = rng.normal(0.0, 0.2, (n, 2))
+    selected = {"1p": e[:, 0] + delta > 0, "1m": e[:, 0] - delta > 0,
+                "2p": e[:, 0] > 0, "2m": e[:, 0] > 0}
+    R_S = selection_response(e, selected, delta)
+    assert R_S[0, 0] == pytest.approx(-2 / np.pi, abs=0.02)
+    assert abs(R_S[1, 0]) < 0.02 and np.all(R_S[:, 1] == 0)
+    # The selected sample's mean response includes the selection term.
+    keep = e[:, 0] > 0
+    R = np.broadcast_to(np.eye(2), (n, 2, 2))
+    corrected = metacal_shear(e[keep], R[keep], selection=R_S)
+    np.testing.assert_allclose(corrected.R_mean, np.eye(2) + R_S)
+    with pytest.raises(InvalidArgumentError, match="2m"):
+        selection_response(e, {k: v for k, v in selected.items() if k != "2m"}, delta)

@@ -20,7 +20,7 @@ from .bias import (
     sheared_ellipticity,
 )
 from .matching import MATCH_RADIUS, CatalogueMatch, match_catalogues
-from .metacal import MetacalShear, metacal_shear
+from .metacal import MetacalShear, metacal_shear, selection_response
 from .selection import (
     STAR_GALAXY_THRESHOLD,
     ROCCurve,
@@ -48,6 +48,7 @@ __all__ = [
     "metacal_shear",
     "psf_leakage",
     "roc_curve",
+    "selection_response",
     "shear_bias",
     "sheared_ellipticity",
     "star_galaxy_metrics",

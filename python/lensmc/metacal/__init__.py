@@ -13,9 +13,10 @@ not smaller than Γ) gives no response and a reason (:mod:`.reconvolution`).
 from .images import SHEAR_TYPES, StampGeometry, metacal_images, pixel_frame_psf, psf_profile
 from .reconvolution import MetacalConfig, Reconvolution, choose_reconvolution, psf_band_limit
 from .response import (MetacalResult, MetacalStamp, MetacalVersions, metacal_fit, metacal_group,
-                       metacal_versions, response_matrix)
+                       metacal_versions, response_matrix, version_selections)
 
 __all__ = ["SHEAR_TYPES", "MetacalConfig", "MetacalResult", "MetacalStamp", "Reconvolution",
            "MetacalVersions", "StampGeometry", "choose_reconvolution", "metacal_fit",
            "metacal_group", "metacal_images", "metacal_versions",
-           "pixel_frame_psf", "psf_band_limit", "psf_profile", "response_matrix"]
+           "pixel_frame_psf", "psf_band_limit", "psf_profile", "response_matrix",
+           "version_selections"]

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -29,7 +29,7 @@ from .images import SHEAR_TYPES, StampGeometry, metacal_images, pixel_frame_psf,
 from .reconvolution import MetacalConfig, choose_reconvolution
 
 __all__ = ["MetacalStamp", "MetacalResult", "MetacalVersions", "metacal_fit", "metacal_group",
-           "metacal_versions", "response_matrix"]
+           "metacal_versions", "response_matrix", "version_selections"]
 
 
 @dataclass
@@ -305,3 +305,29 @@ def metacal_group(stamps: Sequence[MetacalStamp], ids: Sequence[int], bank: Temp
     config = MeasureConfig() if config is None else config
     versions = metacal_versions(stamps, ids, metacal, int(config.seed))
     return metacal_fit(versions, ids, bank, config)
+
+
+def version_selections(results: Sequence[MetacalResult],
+                       cut: Callable[[Mapping[str, Any]], bool]
+                       ) -> Dict[str, "np.ndarray[Any, np.dtype[np.bool_]]"]:
+    """A cut evaluated on every version of every object, for the selection response.
+
+    Parameters
+    ----------
+    results : sequence of MetacalResult
+    cut : callable
+        ``cut(measurement) -> bool`` on one engine result dict (e.g.
+        ``lambda m: m["snr"] > 10 and m["re_circular"] > 0.15 and m["flags"] == 0``).
+
+    Returns
+    -------
+    dict of numpy.ndarray
+        By version name, a boolean array (one entry per result; False where the object
+        has no response), for :func:`lensmc.calibration.selection_response` (the sheared
+        versions) and to select the sample itself ("noshear").
+    """
+    out: Dict[str, "np.ndarray[Any, np.dtype[np.bool_]]"] = {}
+    for name in SHEAR_TYPES:
+        out[name] = np.array([bool(r.ok and cut(r.measurements[name])) for r in results],
+                             dtype=bool)
+    return out
