@@ -152,7 +152,7 @@ def stamp_size(re):
 
 def galaxy_job(args):
     """Every stamp of one galaxy, measured: a dict of arrays (rotation x shear x snr)."""
-    family, k, seed, gmag, snrs, metacal_noisy, psf_image = args
+    family, k, seed, gmag, snrs, metacal_noisy, psf_image, psf_threshold = args
     import galsim
 
     import lensmc
@@ -216,7 +216,9 @@ def galaxy_job(args):
                     stamp = MetacalStamp(data, weight, psf_image, JACOBIAN,
                                          [(centre + offset[0], centre + offset[1])])
                     versions = metacal_versions([stamp], [ident],
-                                                MetacalConfig(fix_noise=not noiseless), seed)
+                                                MetacalConfig(fix_noise=not noiseless,
+                                                              psf_threshold=psf_threshold),
+                                                seed)
                     for key, cfg in (("mcmc", mcmc), ("map", map_cfg)):
                         res = metacal_fit(versions, [ident], bank, cfg)[0]
                         if key == "mcmc":
@@ -314,6 +316,8 @@ def plot(rows, path):
 
 
 def main(argv=None):
+    from lensmc.metacal import MetacalConfig
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--galaxies", type=int, default=4, help="galaxies per family (4)")
     parser.add_argument("--quick", action="store_true", help="2 galaxies per family")
@@ -324,6 +328,9 @@ def main(argv=None):
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--metacal-noisy", action="store_true",
                         help="metacal on the noisy levels too (5x the cost there)")
+    parser.add_argument("--psf-threshold", type=float, default=MetacalConfig().psf_threshold,
+                        help="MetacalConfig.psf_threshold: where the PSF's band ends for the "
+                             "aliasing rule (a larger value, a smaller reconvolution PSF)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path, help="figure of m per family (PNG)")
     parser.add_argument("--from-json", type=Path, help="only re-print and plot a saved run")
@@ -340,7 +347,8 @@ def main(argv=None):
     n = 2 if args.quick else args.galaxies
     log(f"load average at start: {os.getloadavg()}")
     psf_image = make_psf()
-    jobs = [(f, k, args.seed, args.gmag, tuple(args.snr), args.metacal_noisy, psf_image)
+    jobs = [(f, k, args.seed, args.gmag, tuple(args.snr), args.metacal_noisy, psf_image,
+             args.psf_threshold)
             for f in args.families for k in range(n)]
     t0 = time.perf_counter()
     results = []
