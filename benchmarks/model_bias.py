@@ -2,7 +2,7 @@
 
 Run with the repository's ``.venv`` interpreter (it re-executes itself with it if needed)::
 
-    .venv/bin/python benchmarks/model_bias.py                 # default: ~10 min on 2 busy cores
+    .venv/bin/python benchmarks/model_bias.py                 # default: ~12 min on 2 busy cores
     .venv/bin/python benchmarks/model_bias.py --quick         # 2 galaxies per family
     .venv/bin/python benchmarks/model_bias.py --galaxies 16 --snr inf 50 20 --metacal-noisy
 
@@ -319,7 +319,7 @@ def main(argv=None):
     from lensmc.metacal import MetacalConfig
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--galaxies", type=int, default=4, help="galaxies per family (4)")
+    parser.add_argument("--galaxies", type=int, default=3, help="galaxies per family (3)")
     parser.add_argument("--quick", action="store_true", help="2 galaxies per family")
     parser.add_argument("--families", nargs="+", default=list(FAMILIES), choices=FAMILIES)
     parser.add_argument("--snr", nargs="+", type=float, default=[math.inf, 50.0, 20.0])
