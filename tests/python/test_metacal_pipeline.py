@@ -14,13 +14,13 @@ pytest.importorskip("galsim")
 FAILED = PIPELINE_FLAGS["METACAL_FAILED"]
 
 
-def _measure(field, bank, psfs=None):
+def _measure(field, bank, psfs=None, **kwargs):
     """The field measured MAP-only with metacal."""
     _, exposures, default_psfs, catalogue = field
     config = PipelineConfig()
     config.calibrate = "metacal"
     return measure_catalogue(exposures, psfs or default_psfs, catalogue, config=config,
-                             measure_config=fast(), bank=bank, progress=False)
+                             measure_config=fast(), bank=bank, progress=False, **kwargs)
 
 
 def test_metacal_fills_the_response_and_leaves_the_fit_alone(field, bank):
@@ -76,3 +76,12 @@ def test_cli_calibrate_metacal_writes_the_response_columns(field, tmp_path, caps
     resolved = np.asarray(table["RE"]) > 0.1
     assert np.all(np.isfinite(np.asarray(table["METACAL_R11"])[resolved]))
     assert not np.any(np.asarray(table["FIT_FLAGS"]) & FAILED)
+
+
+def test_metacal_columns_do_not_depend_on_the_workers(field, bank):
+    # The fix-noise stamps are seeded from (seed, object id, exposure): two processes give
+    # the same responses bit for bit as one.
+    one = _measure(field, bank)
+    two = _measure(field, bank, workers=2)
+    for name in METACAL_COLUMNS + ("FIT_FLAGS",):
+        np.testing.assert_array_equal(np.asarray(one[name]), np.asarray(two[name]), err_msg=name)
