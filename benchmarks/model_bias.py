@@ -152,7 +152,7 @@ def stamp_size(re):
 
 def galaxy_job(args):
     """Every stamp of one galaxy, measured: a dict of arrays (rotation x shear x snr)."""
-    family, k, seed, gmag, snrs, metacal_noisy, psf_image, psf_threshold = args
+    family, k, seed, gmag, snrs, metacal_noisy, psf_image, psf_threshold, map_only = args
     import galsim
 
     import lensmc
@@ -204,11 +204,13 @@ def galaxy_job(args):
                 t0 = time.process_time()
                 exposure = lensmc.Exposure(data, weight, conv, JACOBIAN,
                                            [(centre + offset[0], centre + offset[1])])
-                m_mcmc = lensmc.measure_group([exposure], [ident], bank, mcmc)[0]
                 m_map = lensmc.measure_group([exposure], [ident], bank, map_cfg)[0]
+                m_mcmc = m_map if map_only else \
+                    lensmc.measure_group([exposure], [ident], bank, mcmc)[0]
                 cpu["fit"] += time.process_time() - t0
                 cpu["fits"] += 1
-                out["e_mcmc"][a, r, s] = (m_mcmc["e1"], m_mcmc["e2"])
+                if not map_only:
+                    out["e_mcmc"][a, r, s] = (m_mcmc["e1"], m_mcmc["e2"])
                 out["e_map"][a, r, s] = (m_map["map"][0], m_map["map"][1])
                 out["flags"][a, r, s] = m_mcmc["flags"]
                 if noiseless or metacal_noisy:
@@ -219,7 +221,8 @@ def galaxy_job(args):
                                                 MetacalConfig(fix_noise=not noiseless,
                                                               psf_threshold=psf_threshold),
                                                 seed)
-                    for key, cfg in (("mcmc", mcmc), ("map", map_cfg)):
+                    for key, cfg in (("map", map_cfg),) if map_only else \
+                            (("mcmc", mcmc), ("map", map_cfg)):
                         res = metacal_fit(versions, [ident], bank, cfg)[0]
                         if key == "mcmc":
                             out["mc_e_mcmc"][a, r, s], out["mc_R_mcmc"][a, r, s] = res.e, res.R
@@ -270,6 +273,8 @@ def analyse(results, snrs, gmag):
         for a, snr in enumerate(snrs):
             for est in ("map", "mcmc"):
                 e = stack[f"e_{est}"][:, a]
+                if not np.any(np.isfinite(e)):  # --map-only
+                    continue
                 value, err = jackknife(e, gmag)
                 row = {"family": family, "snr": snr, "estimator": est, "calibrated": False,
                        "bias": value.tolist(), "error": err.tolist(),
@@ -331,6 +336,8 @@ def main(argv=None):
     parser.add_argument("--psf-threshold", type=float, default=MetacalConfig().psf_threshold,
                         help="MetacalConfig.psf_threshold: where the PSF's band ends for the "
                              "aliasing rule (a larger value, a smaller reconvolution PSF)")
+    parser.add_argument("--map-only", action="store_true",
+                        help="MAP fits only (no posterior-mean rows; ~3x faster)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path, help="figure of m per family (PNG)")
     parser.add_argument("--from-json", type=Path, help="only re-print and plot a saved run")
@@ -348,7 +355,7 @@ def main(argv=None):
     log(f"load average at start: {os.getloadavg()}")
     psf_image = make_psf()
     jobs = [(f, k, args.seed, args.gmag, tuple(args.snr), args.metacal_noisy, psf_image,
-             args.psf_threshold)
+             args.psf_threshold, args.map_only)
             for f in args.families for k in range(n)]
     t0 = time.perf_counter()
     results = []

@@ -44,7 +44,9 @@ class MetacalConfig:
     alias_threshold : float
         Largest Γ̂ at the edge of the alias-free band.
     psf_threshold : float
-        ``|P̂|`` below this (relative to P̂(0)) counts as outside the PSF's band.
+        ``|P̂|`` below this (relative to P̂(0)) counts as outside the PSF's band. 1e-2 gives
+        a 0.40" Γ for a broadband Euclid-like PSF at 0.1" pixels; 1e-3 a 0.63" one, exact to
+        1e-4 but twice as noisy (``benchmarks/README.md``).
     max_gain : float
         Largest allowed ``Γ̂(k) / |P̂(S k)|`` where Γ̂ > ``gain_floor``.
     gain_floor : float
@@ -65,7 +67,7 @@ class MetacalConfig:
     delta: float = 0.01
     reconvolution_fwhm: Optional[float] = None
     alias_threshold: float = 0.1
-    psf_threshold: float = 1e-3
+    psf_threshold: float = 1e-2
     max_gain: float = 2.0
     gain_floor: float = 1e-4
     min_fwhm_ratio: float = 1.2
