@@ -5,6 +5,8 @@ analysis of the paper (Sect. 4 and App. E): m and c per component, their split i
 measurement and selection terms, binned bias, and PSF leakage α (per patch, or across the
 cells of a detector whose PSF varies); PSFEx and PIFF fits to simulated stars
 (:mod:`.psf_fits`).
+measurement and selection terms, binned bias, and PSF leakage α; the metacalibration
+ensemble shear ⟨R⟩⁻¹⟨e⟩.
 """
 
 from .bias import (
@@ -22,6 +24,7 @@ from .bias import (
 )
 from .field_leakage import field_psf_leakage
 from .matching import MATCH_RADIUS, CatalogueMatch, match_catalogues
+from .metacal import MetacalShear, metacal_shear, selection_response
 from .selection import (
     STAR_GALAXY_THRESHOLD,
     ROCCurve,
@@ -37,6 +40,7 @@ __all__ = [
     "BiasSplit",
     "CatalogueMatch",
     "LinearFit",
+    "MetacalShear",
     "PSFLeakage",
     "ROCCurve",
     "ShearBias",
@@ -46,8 +50,10 @@ __all__ = [
     "field_psf_leakage",
     "fit_line",
     "match_catalogues",
+    "metacal_shear",
     "psf_leakage",
     "roc_curve",
+    "selection_response",
     "shear_bias",
     "sheared_ellipticity",
     "star_galaxy_metrics",

@@ -28,7 +28,9 @@ from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Sequence
 
 import numpy as np
 
+from ..config import config_from_dict, config_to_dict
 from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
+from ..metacal.pipeline import StampSource, fill_metacal_rows
 from ..rendering import PSFConvolver, TemplateBank
 from .catalogue import PIPELINE_FLAGS, empty_row
 from .inputs import ExposureInput, PSFInput
@@ -36,8 +38,8 @@ from .local_wcs import local_jacobian
 from .psf_cache import ConvolverCache
 from .psf_models import PSFInvalidError
 from .rows import flag_rows, measured_row
-from .stamp_sizing import choose_stamp, psf_radii
 from .background_refit import model_background, restore_background
+from .stamp_sizing import choose_stamp, psf_radii
 from .stamps import cut_stamp
 from .tasks import GroupTask
 
@@ -88,6 +90,15 @@ class WorkerContext:
     _convolvers: ConvolverCache = field(default_factory=ConvolverCache, repr=False)
     _psf_radii: Dict[int, np.ndarray] = field(default_factory=dict, repr=False)
     _lock: Any = field(default_factory=threading.Lock, repr=False)
+    _map_config: Any = field(default=None, repr=False)
+
+    def map_config(self) -> MeasureConfig:
+        """`measure_config` stopping at the MAP (the background correction's first pass)."""
+        with self._lock:
+            if self._map_config is None:
+                self._map_config = config_from_dict(config_to_dict(self.measure_config))
+                self._map_config.map_only = True
+            return self._map_config
 
     def convolver(self, e: int, n: int, x: float, y: float) -> PSFConvolver:
         """The PSF convolver of exposure `e` for stamps of side `n` at pixel (x, y); raises
@@ -157,10 +168,11 @@ def _group_segments(exposure, xs, ys):
 def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
     """Every exposure's stamp of the group: (engine exposures, unmasked fractions,
     exposures covering the centre, stamp side or None, PSF_INVALID or 0, and per engine
-    exposure its (StampData, convolver, jacobian, positions))."""
+    exposure its (StampData, convolver, jacobian, positions), and the metacal StampSources)."""
     cat, config = context.catalogue, context.config
     ra0, dec0 = _group_centre(ra, dec)
     stamps, unmasked, covered, n, psf_flag, parts = [], [], 0, None, 0, []
+    sources = []  # what each stamp was made of, for metacal
     for e, exposure in enumerate(context.exposures):
         xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
                   for v in exposure.wcs.world_to_pixel_values(ra, dec))
@@ -193,24 +205,33 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
             continue
         stamps.append(Exposure(stamp.data, stamp.weight, convolver, jacobian, positions))
         parts.append((stamp, convolver, jacobian, positions))
+        sources.append(StampSource(stamp.data, stamp.weight, context.psfs[e], xc, yc,
+                                   jacobian, positions))
         unmasked.append(stamp.unmasked_fraction)
-    return stamps, unmasked, covered, n, psf_flag, parts
+    return stamps, unmasked, covered, n, psf_flag, parts, sources
 
 
-def _refit_background(context: WorkerContext, stamps: List[Exposure], parts: List[Any],
-                      ids: List[int], results: List[Any]) -> List[Any]:
-    """Fit again with the fitted model's light on the background pixels added back
-    (:mod:`.background_refit`); the first results if there is nothing to correct."""
+def _fit_with_background_refit(context: WorkerContext, stamps: List[Exposure],
+                               parts: List[Any], ids: List[int]) -> List[Any]:
+    """Fit with the fitted model's light on the background pixels added back
+    (:mod:`.background_refit`).
+
+    The correction needs only the MAP, so the first pass stops there (the MCMC runs once,
+    on the corrected data): about 1.3x the cost of one fit with the default chain, 2x with
+    ``map_only``. A group with nothing to correct is fitted on its stamps as they are.
+    """
+    config = context.measure_config
+    first = measure_group(stamps, ids, context.bank, context.map_config())
     offsets = model_background(stamps, [p[0].background_pixels for p in parts],
                                [p[0].noise for p in parts],
-                               results, context.bank, context.measure_config.prior)
+                               first, context.bank, config.prior)
     if offsets is None or not any(offsets):
-        return results
+        return first if config.map_only else measure_group(stamps, ids, context.bank, config)
     restored = []
     for (stamp, convolver, jacobian, positions), level in zip(parts, offsets):
         restored.append(Exposure(restore_background(stamp.data, stamp.weight, level),
                                  stamp.weight, convolver, jacobian, positions))
-    return measure_group(restored, ids, context.bank, context.measure_config)
+    return measure_group(restored, ids, context.bank, config)
 
 
 def _frames(context: WorkerContext) -> int:
@@ -256,17 +277,18 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
         flag_rows([rows[k] for k in np.flatnonzero(~on)], off_image)
         kept = [int(k) for k in np.flatnonzero(on)]
         measured = [members[k] for k in kept]
-        stamps, unmasked, covered, n, psf_flag, parts = _stamps(context, measured, ra[on],
-                                                                dec[on])
+        stamps, unmasked, covered, n, psf_flag, parts, sources = _stamps(
+            context, measured, ra[on], dec[on])
         if covered == 0 or not stamps:
             flag = PIPELINE_FLAGS["OFF_IMAGE"] if covered == 0 else \
                 psf_flag or MEASUREMENT_FLAGS["NO_DATA"]
             flag_rows([rows[k] for k in kept], flag | task.flags, n or 0)
             return GroupResult(task.task_id, rows, chains)
         engine_ids = [engine_id(ids[k]) for k in kept]
-        results = measure_group(stamps, engine_ids, context.bank, context.measure_config)
         if context.config.background_refit:
-            results = _refit_background(context, stamps, parts, engine_ids, results)
+            results = _fit_with_background_refit(context, stamps, parts, engine_ids)
+        else:
+            results = measure_group(stamps, engine_ids, context.bank, context.measure_config)
         for k, m, i in zip(kept, results, measured):
             r = rows[k] = measured_row(m, cat, i, task.group_id, task.group_size,
                                        context.zero_point, task.flags | psf_flag, len(stamps),
@@ -275,6 +297,9 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
                 chain = np.asarray(m["chain"], dtype=np.float64)
                 if chain.size:
                     chains[r["OBJECT_ID"]] = chain
+        if context.config.calibrate == "metacal":
+            fill_metacal_rows(sources, [engine_id(ids[k]) for k in kept],
+                              [rows[k] for k in kept], context.bank, context.measure_config)
     except Exception as error:  # one bad group must not stop the catalogue
         log.warning("group %d (objects %s) failed: %s", task.group_id, ids, error)
         flag_rows(rows, PIPELINE_FLAGS["MEASUREMENT_ERROR"] | task.flags)

@@ -77,6 +77,9 @@ class PipelineConfig:
         Fit each group a second time with its fitted model's light on the background
         pixels added back to the data (:mod:`.background_refit`): removes a bias of the
         local background estimate (m ~ +1.5e-3 at nominal noise), at twice the cost.
+    calibrate : {None, "metacal"}
+        "metacal": also measure each object's metacalibration response (the METACAL_*
+        columns, :mod:`lensmc.metacal`), at about five times the cost of the fit.
     """
 
     r_friend: float = 1.0
@@ -88,9 +91,12 @@ class PipelineConfig:
     pixel_scale: Optional[float] = None
     tile_size: Optional[float] = 60.0
     background_refit: bool = True
+    calibrate: Optional[str] = None
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""
+        if self.calibrate not in (None, "metacal"):
+            raise InvalidArgumentError("calibrate: must be None or 'metacal'")
         if self.noise not in ("background", "weight"):
             raise InvalidArgumentError("noise: must be 'background' or 'weight'")
         if not (int(self.max_group_size) == self.max_group_size and self.max_group_size >= 1):
