@@ -1,9 +1,9 @@
 """The built-in demonstration end to end: simulate a small Euclid-like field, measure every
 truth object with the default MCMC, calibrate, and write the catalogue and plots.
 
-Small (3 patches x 2 clones of 8 galaxies plus stars, 2 workers) so that it runs in well
+Small (3 patches x 4 clones of 4 galaxies and 2 stars, 2 threads) so that it runs in well
 under a minute and a half; m and c are far too noisy at this size to be compared with zero,
-so only their being finite is checked. Run with ``-s`` for the demo's own report.
+so only their being finite is checked (``make demo`` runs the full size). Run with ``-s`` for the demo's own report.
 """
 
 import time
@@ -18,7 +18,7 @@ from lensmc.demo import run_demo
 from lensmc.pipeline.catalogue import COLUMNS
 
 PATCHES = 3
-GALAXIES = 8
+GALAXIES = 4
 PLOTS = ("m_c_plane.png", "ellipticity_in_out.png", "chi2_histogram.png", "residuals.png")
 #: Columns a shear catalogue must have (Euclid LensMC names, without the SHE_LENSMC_ prefix).
 ESSENTIAL_COLUMNS = ("OBJECT_ID", "RA", "DEC", "G1", "G2", "E1_VAR", "E2_VAR", "E1E2_COVAR",
@@ -31,7 +31,7 @@ def demo(tmp_path_factory):
     output = tmp_path_factory.mktemp("demo")
     start = time.perf_counter()
     catalogue, bias, seconds = run_demo(output=output, workers=2, patches=PATCHES,
-                                        galaxies=GALAXIES, progress=False)
+                                        galaxies=GALAXIES, stars=2, progress=False)
     print(f"\n[stats] demo ({PATCHES} patches, {GALAXIES} galaxies each): {len(catalogue)} rows "
           f"in {time.perf_counter() - start:.1f} s (run_demo reports {seconds:.1f} s); "
           f"m1 {bias.m1:+.3f} +- {bias.m1_err:.3f}  m2 {bias.m2:+.3f} +- {bias.m2_err:.3f}  "
