@@ -66,16 +66,32 @@ void set_goodness_of_fit(ObjectMeasurement& r, const GoodnessOfFit& fit, double 
   if (finite(fit.pvalue) && fit.pvalue < alpha) r.flags |= kFlagBadFit;
 }
 
-/// Add the Monte Carlo covariance of the chain mean, C_ij / sqrt(ESS_i ESS_j), to the
-/// posterior covariance of (e1, e2): the estimate is the mean of a finite chain.
+/// The covariance of the estimate (the chain mean) of (e1, e2) from the kept samples'
+/// covariance C, in place.
+///
+/// Two terms, both in units of the effective sample size E = N / tau:
+/// - C itself is biased low for a correlated chain: E[sum (x - mean)^2] = (N - tau) sigma^2,
+///   so the posterior variance is C (N - 1) / (N - tau) ~ C / (1 - 1/E). With the default
+///   200 samples and E ~ 10-20 that is 5-10 %. The importance sampler's weighted covariance
+///   already carries the same factor (1 / (1 - sum w^2), sum w^2 = 1/E), so it is applied
+///   only to chains.
+/// - The Monte Carlo variance of the mean of the chain, sigma^2 / E.
+/// For (i, j) E is sqrt(E_i E_j). E is floored at 2, where the factors reach 2 and 1.5.
 void add_monte_carlo_error(ObjectMeasurement& r, const ChainResult& chain, int o,
                            Eigen::Index n) {
   if (!chain.ok() || chain.effective_sample_size.size() != n) return;
   const double ess[2] = {chain.effective_sample_size[o + param::e1],
                          chain.effective_sample_size[o + param::e2]};
   if (!(ess[0] > 0 && ess[1] > 0 && finite(ess[0]) && finite(ess[1]))) return;
-  for (int i = 0; i < 2; ++i)
-    for (int j = 0; j < 2; ++j) r.e_covariance(i, j) *= 1.0 + 1.0 / std::sqrt(ess[i] * ess[j]);
+  const bool weighted_draws = chain.kind == SamplerKind::laplace_importance &&
+                              !(chain.flags & chain_flag::importance_fallback);
+  for (int i = 0; i < 2; ++i) {
+    for (int j = 0; j < 2; ++j) {
+      const double inverse = 1.0 / std::max(2.0, std::sqrt(ess[i] * ess[j]));
+      const double posterior = weighted_draws ? 1.0 : 1.0 / (1.0 - inverse);
+      r.e_covariance(i, j) *= posterior * (1.0 + inverse);
+    }
+  }
 }
 
 /// Sampler diagnostics of the object whose parameters are [o, o + stride) of the n-parameter

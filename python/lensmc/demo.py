@@ -80,7 +80,7 @@ def run_demo(output: Union[str, "os.PathLike[str]"] = "lensmc-demo", workers: in
     config.layout.n_stars = stars
     config.shear.n_clones = 4
     config.shear.magnitude = shear
-    config.population.galaxy_magnitudes = tuple(magnitudes)
+    config.population.galaxy_magnitudes = (float(magnitudes[0]), float(magnitudes[1]))
     clones, n_exp = config.shear.n_clones, config.instrument.n_exposures
     start = time.perf_counter()
     sim = simulate_field(config, output / "simulation", seed=seed)
