@@ -35,7 +35,7 @@ from astropy.table import Table, vstack
 
 from .calibration import MATCH_RADIUS, ShearBias, shear_bias, star_galaxy_metrics
 from .measure import MeasureConfig
-from .pipeline import load_exposure, load_psf, measure_catalogue, write_catalogue
+from .pipeline import PipelineConfig, load_exposure, load_psf, measure_catalogue, write_catalogue
 from .plots import plot_chi2_histogram, plot_ellipticity_scatter, plot_mc_plane, plot_residuals
 from .simulation import ExposureFiles, SimulationConfig, SimulationResult, simulate_field
 
@@ -90,6 +90,7 @@ def run_demo(output: Union[str, "os.PathLike[str]"] = "lensmc-demo", workers: in
               f"{n_exp} exposures, |g| = {shear} ({simulated:.1f} s)")
     measure_config = MeasureConfig()
     measure_config.map_only = fast
+    pipeline_config = PipelineConfig(tile_size=8.0)
 
     tables = []
     groups: Dict[Tuple[int, int], List[ExposureFiles]] = {}
@@ -101,10 +102,12 @@ def run_demo(output: Union[str, "os.PathLike[str]"] = "lensmc-demo", workers: in
         exposures = [load_exposure(f.image) for f in files]
         psfs = [load_psf(f.psf) for f in files]
         # Threads of this process: every (patch, clone) is its own small run, and worker
-        # processes would each pay the interpreter and import start-up again.
+        # processes would each pay the interpreter and import start-up again. A patch is
+        # smaller than the default 60" tile, and the threads share out tiles: 8" tiles
+        # give each thread several (the tiling never changes the rows).
         table = measure_catalogue(exposures, psfs, truth["OBJECT_ID", "RA", "DEC"],
-                                  measure_config=measure_config, threads=workers,
-                                  progress=progress)
+                                  measure_config=measure_config, config=pipeline_config,
+                                  threads=workers, progress=progress)
         tables.append(table)
     measured = time.perf_counter() - measure_start
     catalogue = vstack(tables, metadata_conflicts="silent")
