@@ -35,7 +35,7 @@ from .psf_cache import ConvolverCache
 from .psf_models import PSFInvalidError
 from .rows import flag_rows, measured_row
 from .stamp_sizing import choose_stamp, psf_radii
-from .stamps import cut_stamp
+from .stamps import cut_stamp, footprint_mask
 from .tasks import GroupTask
 
 if TYPE_CHECKING:  # run.py imports this module
@@ -84,7 +84,28 @@ class WorkerContext:
     factors: List[float]
     _convolvers: ConvolverCache = field(default_factory=ConvolverCache, repr=False)
     _psf_radii: Dict[int, np.ndarray] = field(default_factory=dict, repr=False)
+    _footprint_tree: Any = field(default=None, repr=False)
     _lock: Any = field(default_factory=threading.Lock, repr=False)
+
+    def footprints_near(self, ra: float, dec: float, radius: float) -> np.ndarray:
+        """Catalogue rows with a light footprint (``catalogue["footprint"]``, arcsec) that
+        reaches within `radius` arcsec of (ra, dec), degrees."""
+        footprint = self.catalogue.get("footprint")
+        if footprint is None:
+            return np.zeros(0, dtype=np.int64)
+        with self._lock:
+            tree = self._footprint_tree
+            if tree is None:
+                tree = self._footprint_tree = _sky_tree(self.catalogue)
+        reach = radius + float(np.max(footprint, initial=0.0))
+        rows = np.asarray(tree.query_ball_point(_unit_vector(ra, dec), _chord(reach)),
+                          dtype=np.int64)
+        rows = rows[footprint[rows] > 0]
+        if not len(rows):
+            return rows
+        a, d = self.catalogue["ra"][rows], self.catalogue["dec"][rows]
+        distance = np.linalg.norm(_unit_vector(a, d) - _unit_vector(ra, dec), axis=-1)
+        return np.sort(rows[distance <= _chord(radius + footprint[rows])])
 
     def convolver(self, e: int, n: int, x: float, y: float) -> PSFConvolver:
         """The PSF convolver of exposure `e` for stamps of side `n` at pixel (x, y); raises
@@ -114,6 +135,41 @@ class GroupResult:
 def engine_id(object_id: int) -> int:
     """The engine seeds from unsigned ids: negative catalogue ids (Euclid's) wrap modulo 2^64."""
     return int(object_id) % (1 << 64)
+
+
+def _unit_vector(ra, dec):
+    a, d = np.radians(ra), np.radians(dec)
+    return np.stack([np.cos(d) * np.cos(a), np.cos(d) * np.sin(a), np.sin(d)], axis=-1)
+
+
+def _chord(arcsec):
+    return 2.0 * np.sin(0.5 * np.radians(arcsec / 3600.0))
+
+
+def _sky_tree(catalogue):
+    """A k-d tree of the catalogue's unit vectors (objects without a position far away)."""
+    from scipy.spatial import cKDTree
+
+    xyz = _unit_vector(catalogue["ra"], catalogue["dec"])
+    return cKDTree(np.where(np.isfinite(xyz), xyz, 10.0))
+
+
+def _neighbour_mask(context: WorkerContext, exposure, members: Sequence[int], ra0, dec0,
+                    n: int):
+    """``extra_mask`` for :func:`~.stamps.cut_stamp`: the footprints of the objects outside
+    the group that reach its stamp (PipelineConfig.mask_footprints), or None."""
+    if not context.config.mask_footprints:
+        return None
+    scale = context.config.pixel_scale or exposure.pixel_scale
+    rows = context.footprints_near(ra0, dec0, n * scale / np.sqrt(2.0))
+    rows = rows[~np.isin(rows, list(members))]
+    if not len(rows):
+        return None
+    cat = context.catalogue
+    xs, ys = (np.atleast_1d(np.asarray(v, dtype=np.float64))
+              for v in exposure.wcs.world_to_pixel_values(cat["ra"][rows], cat["dec"][rows]))
+    radii = cat["footprint"][rows] / scale
+    return lambda side, origin: footprint_mask(side, origin, xs, ys, radii)
 
 
 def _group_centre(ra, dec):
@@ -172,7 +228,8 @@ def _stamps(context: WorkerContext, members: Sequence[int], ra, dec):
             n = choose_stamp(exposure, context.psfs[e], xc, yc, extent, segments,
                              cat["size"][list(members)], config.min_stamp,
                              config.size_factor, radii=context.psf_radii(e))
-        stamp = cut_stamp(exposure, xc, yc, n, segments, context.factors[e], config.noise)
+        stamp = cut_stamp(exposure, xc, yc, n, segments, context.factors[e], config.noise,
+                          _neighbour_mask(context, exposure, members, ra0, dec0, n))
         if stamp is None:
             continue
         scale = config.pixel_scale or exposure.pixel_scale

@@ -13,11 +13,12 @@ ever built: 10^4 objects at one position are one cell and cost no pair test at a
 """
 
 import numpy as np
+import numpy.typing as npt
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-__all__ = ["friends_of_friends"]
+__all__ = ["friends_of_friends", "footprint_radii", "footprint_groups"]
 
 ARCSEC = np.pi / 180.0 / 3600.0
 
@@ -67,6 +68,123 @@ def friends_of_friends(ra, dec, r_friend=1.0):
     labels[good] = _components(xyz, chord) if len(xyz) else []
     # Renumber by first appearance so labels do not depend on the internal order.
     _, first, inverse = np.unique(labels, return_index=True, return_inverse=True)
+    rank = np.empty(len(first), dtype=np.int64)
+    rank[np.argsort(first, kind="stable")] = np.arange(len(first))
+    return rank[inverse.reshape(-1)]
+
+
+#: An exponential disc's half-light radius in scale lengths.
+_HALF_LIGHT_IN_SCALE = 1.678
+
+
+def footprint_radii(flux: npt.ArrayLike, half_light: npt.ArrayLike, noise: float,
+                    threshold: float, max_radius: float) -> np.ndarray:
+    """Radius within which each object's light is above `threshold` times `noise`.
+
+    The object is taken as an exponential profile of total flux F and scale length
+    h = r_50 / 1.678 (r_50 its observed, PSF-convolved half-light radius), whose surface
+    brightness F / (2 pi h^2) exp(-r / h) falls to `threshold` x `noise` at
+    R = h ln(F / (2 pi h^2 threshold noise)). Objects whose flux or size is unknown
+    (non-finite or not positive) get 0.
+
+    Parameters
+    ----------
+    flux : array_like
+        Fluxes, in the units of `noise` times pixels (e.g. e-/s).
+    half_light : array_like
+        Half-light radii, pixels.
+    noise : float
+        Noise per pixel (the same units as the surface brightness, e.g. e-/s per pixel).
+    threshold : float
+        The footprint's edge, in units of `noise`.
+    max_radius : float
+        Radii are capped here, pixels.
+
+    Returns
+    -------
+    numpy.ndarray
+        Footprint radii, pixels.
+    """
+    flux = np.asarray(flux, dtype=np.float64)
+    h = np.asarray(half_light, dtype=np.float64) / _HALF_LIGHT_IN_SCALE
+    good = np.isfinite(flux) & (flux > 0) & np.isfinite(h) & (h > 0)
+    radius = np.zeros(np.broadcast(flux, h).shape)
+    if not (noise > 0 and threshold > 0):
+        return radius
+    with np.errstate(divide="ignore", invalid="ignore"):
+        peak = flux / (2.0 * np.pi * h * h)
+        value = h * np.log(peak / (threshold * noise))
+    radius[good] = np.clip(value[good], 0.0, max_radius)
+    return radius
+
+
+def footprint_groups(ra: npt.ArrayLike, dec: npt.ArrayLike, radius: npt.ArrayLike,
+                     r_friend: float, max_group_size: int) -> np.ndarray:
+    """Friend-of-friend groups at `r_friend`, merged further where footprints overlap.
+
+    Two objects whose footprints (discs of the given radii) overlap, i.e. whose distance
+    is below the sum of their radii, are merged into one group, the most overlapping
+    pairs (smallest distance over summed radii) first, unless the merged group would have
+    more than `max_group_size` members: the footprint links never make a group too large
+    to fit jointly, and never split a friend-of-friend group (which may exceed the limit
+    on its own, as before).
+
+    Parameters
+    ----------
+    ra, dec : array_like
+        Positions, degrees.
+    radius : array_like
+        Footprint radii, arcsec (:func:`footprint_radii`); 0 adds no links.
+    r_friend : float
+        The friend-of-friend linking length, arcsec.
+    max_group_size : int
+        Largest group the footprint links may build.
+
+    Returns
+    -------
+    numpy.ndarray of int64
+        Labels numbered by each group's first member, as :func:`friends_of_friends`.
+    """
+    ra = np.atleast_1d(np.asarray(ra, dtype=float))
+    dec = np.atleast_1d(np.asarray(dec, dtype=float))
+    radius = np.atleast_1d(np.asarray(radius, dtype=float))
+    labels = friends_of_friends(ra, dec, r_friend)
+    n = len(labels)
+    good = np.flatnonzero(np.isfinite(ra) & np.isfinite(dec) & np.isfinite(radius)
+                          & (radius > 0))
+    if n == 0 or len(good) < 2:
+        return labels
+    a, d = np.radians(ra[good]), np.radians(dec[good])
+    xyz = np.column_stack([np.cos(d) * np.cos(a), np.cos(d) * np.sin(a), np.sin(d)])
+    reach = 2.0 * float(np.max(radius[good])) * ARCSEC
+    pairs = cKDTree(xyz).query_pairs(2.0 * np.sin(0.5 * reach), output_type="ndarray")
+    if not len(pairs):
+        return labels
+    i, j = good[pairs[:, 0]], good[pairs[:, 1]]
+    chord = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
+    distance = 2.0 * np.arcsin(np.clip(0.5 * chord, 0.0, 1.0)) / ARCSEC
+    overlap = distance / (radius[i] + radius[j])
+    keep = (overlap < 1.0) & (labels[i] != labels[j])
+    i, j, overlap = i[keep], j[keep], overlap[keep]
+    # Most overlapping first; ties by catalogue rows, so the result is deterministic.
+    order = np.lexsort((np.maximum(i, j), np.minimum(i, j), overlap))
+    parent = np.arange(int(labels.max()) + 1)
+    size = np.bincount(labels, minlength=len(parent))
+
+    def root(k):
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for k in order:
+        ri, rj = root(labels[i[k]]), root(labels[j[k]])
+        if ri != rj and size[ri] + size[rj] <= max_group_size:
+            low, high = min(ri, rj), max(ri, rj)
+            parent[high] = low
+            size[low] += size[high]
+    merged = np.array([root(k) for k in labels], dtype=np.int64)
+    _, first, inverse = np.unique(merged, return_index=True, return_inverse=True)
     rank = np.empty(len(first), dtype=np.int64)
     rank[np.argsort(first, kind="stable")] = np.arange(len(first))
     return rank[inverse.reshape(-1)]

@@ -637,7 +637,8 @@ def read_catalogue(source, wcs=None, name=None):
         ``id`` (int64), ``ra`` and ``dec`` (float64, degrees; NaN for unusable positions,
         which are measured as off-image), ``size`` (FLUX_RADIUS, the half-light radius in
         pixels, when the catalogue has it, as SEP's and SExtractor's do; else NaN: the
-        pipeline then measures it to size the stamps).
+        pipeline then measures it to size the stamps), ``flux`` (FLUX, e-/s at the run's
+        zero point, when the catalogue has it, else NaN: used only for light footprints).
 
     Raises
     ------
@@ -698,5 +699,8 @@ def read_catalogue(source, wcs=None, name=None):
     size = np.full(len(ids), np.nan)
     if "FLUX_RADIUS" in names:
         size = _column(table, names["FLUX_RADIUS"], name)
+    flux = np.full(len(ids), np.nan)
+    if "FLUX" in names:
+        flux = _column(table, names["FLUX"], name)
     return {"id": ids, "ra": ra.astype(np.float64), "dec": dec.astype(np.float64),
-            "size": size}
+            "size": size, "flux": flux}

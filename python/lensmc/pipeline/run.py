@@ -33,6 +33,7 @@ from .checkpoint import Checkpoint, fingerprint
 from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
                        bank_parameters)
 from .fits_windows import fingerprint_view
+from .footprints import catalogue_footprints
 from .inputs import ExposureInput, PSFInput, read_catalogue
 from .psf_models import PSFModel
 from .progress import Progress, summarise
@@ -71,6 +72,15 @@ class PipelineConfig:
         Side of the sky tiles sent to the workers, arcsec (:mod:`.tiles`); None: the whole
         field is one tile. Decides only how the work is cut, never the rows, so it is
         left out of the checkpoint's fingerprint.
+    grouping : {"fof", "footprint"}
+        "fof": friend-of-friend groups at `r_friend`; "footprint": those groups merged
+        further where the objects' light footprints overlap, never beyond
+        `max_group_size` (:mod:`.footprints`; needs the catalogue's FLUX and FLUX_RADIUS).
+    footprint_threshold : float
+        A footprint's edge, in units of the pixel noise of all exposures together.
+    mask_footprints : bool
+        Mask the footprints of objects outside the group as well as their segments
+        (never the group's own segments).
     """
 
     r_friend: float = 1.0
@@ -81,6 +91,9 @@ class PipelineConfig:
     jacobian_grid: float = 0.3
     pixel_scale: Optional[float] = None
     tile_size: Optional[float] = 60.0
+    grouping: str = "fof"
+    footprint_threshold: float = 1.0
+    mask_footprints: bool = False
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""
@@ -100,6 +113,10 @@ class PipelineConfig:
         if self.pixel_scale is not None and not (np.isfinite(self.pixel_scale)
                                                  and self.pixel_scale > 0):
             raise InvalidArgumentError("pixel_scale: must be positive (or None)")
+        if self.grouping not in ("fof", "footprint"):
+            raise InvalidArgumentError("grouping: must be 'fof' or 'footprint'")
+        if not (np.isfinite(self.footprint_threshold) and self.footprint_threshold > 0):
+            raise InvalidArgumentError("footprint_threshold: must be positive")
         if self.tile_size is not None and not (np.isfinite(self.tile_size)
                                                and self.tile_size > 0):
             raise InvalidArgumentError("tile_size: must be positive (or None)")
@@ -272,7 +289,12 @@ def measure_catalogue(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInpu
                                                       client)
     cat = read_catalogue(catalogue, wcs=exposures[0].wcs)
     zero_point = float(np.mean([e.zero_point for e in exposures]))
-    tasks = build_tasks(cat, config.r_friend, config.max_group_size)
+    footprints = None
+    if config.grouping == "footprint" or config.mask_footprints:
+        cat["footprint"] = footprints = catalogue_footprints(cat, exposures, zero_point,
+                                                             config.footprint_threshold)
+    tasks = build_tasks(cat, config.r_friend, config.max_group_size,
+                        footprints if config.grouping == "footprint" else None)
     # Every setting that can change a row (the tiling cannot: it is left out).
     settings = {"pipeline": {k: v for k, v in config.__dict__.items() if k != "tile_size"},
                 "measure": measure_config_to_dict(measure_config)}

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from astropy.stats import sigma_clip
 
-__all__ = ["StampData", "cut_stamp", "dilate", "background_level"]
+__all__ = ["StampData", "cut_stamp", "dilate", "background_level", "footprint_mask"]
 
 #: Fewest background pixels for a local background and noise estimate.
 MIN_BACKGROUND_PIXELS = 16
@@ -71,7 +71,39 @@ def background_level(values):
     return median
 
 
-def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
+def footprint_mask(n, origin, xs, ys, radii):
+    """The pixels of an n x n stamp (pixel (0, 0) at exposure pixel `origin`) within
+    `radii` of the exposure positions (`xs`, `ys`): other objects' light footprints.
+
+    Parameters
+    ----------
+    n : int
+    origin : (int, int)
+    xs, ys, radii : array_like
+        Centres and radii, exposure pixels.
+
+    Returns
+    -------
+    numpy.ndarray of bool, shape (n, n)
+    """
+    mask = np.zeros((n, n), dtype=bool)
+    grid = np.arange(n, dtype=np.float64)
+    for x, y, r in zip(np.atleast_1d(xs), np.atleast_1d(ys), np.atleast_1d(radii)):
+        if not (np.isfinite(x) and np.isfinite(y) and r > 0):
+            continue
+        cx, cy = x - origin[0], y - origin[1]
+        # Only the bounding box of the disc is tested.
+        x0, x1 = max(int(np.floor(cx - r)), 0), min(int(np.ceil(cx + r)) + 1, n)
+        y0, y1 = max(int(np.floor(cy - r)), 0), min(int(np.ceil(cy + r)) + 1, n)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        dx, dy = grid[x0:x1] - cx, grid[y0:y1] - cy
+        mask[y0:y1, x0:x1] |= dx[None, :] ** 2 + dy[:, None] ** 2 <= r * r
+    return mask
+
+
+def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background",
+              extra_mask=None):
     """Cut the stamp of side `n` centred on pixel (x, y) of `exposure`.
 
     Parameters
@@ -87,6 +119,9 @@ def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
     noise : {"background", "weight"}
         Weights from the background noise (uniform over the usable pixels) or from the
         exposure's weight map.
+    extra_mask : callable, optional
+        ``extra_mask(n, origin)`` gives more pixels to mask (other objects' footprints,
+        :func:`footprint_mask`); the group's own segments stay unmasked.
 
     Returns
     -------
@@ -116,6 +151,9 @@ def cut_stamp(exposure, x, y, n, group_segments, factor, noise="background"):
         masked |= in_any_segment & ~np.isin(seg, sorted(group_segments))
     if masked.any():
         usable &= ~dilate(masked)
+    if extra_mask is not None:
+        own = in_any_segment & ~masked
+        usable &= ~(extra_mask(n, (x0, y0)) & ~own)
     if not usable.any():
         return None
     background_pixels = usable & ~dilate(in_any_segment)

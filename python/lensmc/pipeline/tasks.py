@@ -8,12 +8,12 @@ depends only on the catalogue and the grouping settings.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import List, Mapping, Tuple
+from typing import List, Mapping, Optional, Tuple
 
 import numpy as np
 
 from .catalogue import PIPELINE_FLAGS
-from .grouping import friends_of_friends
+from .grouping import footprint_groups, friends_of_friends
 
 __all__ = ["GroupTask", "build_tasks"]
 
@@ -45,14 +45,22 @@ class GroupTask:
 
 
 def build_tasks(catalogue: Mapping[str, np.ndarray], r_friend: float,
-                max_group_size: int) -> List[GroupTask]:
+                max_group_size: int,
+                footprints: Optional[np.ndarray] = None) -> List[GroupTask]:
     """The tasks of a catalogue (as :func:`~lensmc.pipeline.inputs.read_catalogue` returns).
 
     Groups larger than `max_group_size` become one task per member, flagged
     GROUP_TOO_LARGE: too large to sample jointly, each member is measured alone with the
     others masked by the segmentation (if any), instead of a run that does not finish.
+    With `footprints` (radii in arcsec, :mod:`.footprints`), the friend-of-friend groups
+    are merged further where footprints overlap, up to `max_group_size` members
+    (:func:`~.grouping.footprint_groups`).
     """
-    labels = friends_of_friends(catalogue["ra"], catalogue["dec"], r_friend)
+    if footprints is None:
+        labels = friends_of_friends(catalogue["ra"], catalogue["dec"], r_friend)
+    else:
+        labels = footprint_groups(catalogue["ra"], catalogue["dec"], footprints, r_friend,
+                                  max_group_size)
     tasks: List[GroupTask] = []
     if not len(labels):
         return tasks

@@ -306,6 +306,13 @@ class LayoutConfig:
         Side of the (square) images in pixels, overriding the size derived from the layout.
     border : float
         Random positions keep this far from the image edges, arcsec.
+    pair_fraction : float
+        Random layout only: this fraction of the galaxies is moved next to a partner, another
+        galaxy (each partner taken once, so at most half of them), at a distance drawn
+        uniformly in `pair_separation` and a uniform random angle; 0 (the default) leaves
+        every position uniform. With 0.25, half of the galaxies are in such pairs.
+    pair_separation : (float, float)
+        Range of the partners' distance, arcsec.
     """
 
     kind: str = "grid"
@@ -316,6 +323,8 @@ class LayoutConfig:
     grid_spacing: Optional[int] = None
     image_size: Optional[int] = None
     border: float = 2.0
+    pair_fraction: float = 0.0
+    pair_separation: Tuple[float, float] = (0.5, 2.5)
 
     def validate(self) -> None:
         _require(self.kind in ("grid", "random"), "layout.kind", "must be 'grid' or 'random'")
@@ -329,6 +338,10 @@ class LayoutConfig:
         _require(self.image_size is None or self.image_size >= 8, "layout.image_size",
                  "must be at least 8 pixels")
         _require(self.border >= 0, "layout.border", "must be non-negative")
+        _require(0 <= self.pair_fraction <= 0.5, "layout.pair_fraction", "must be in [0, 0.5]")
+        _require(self.pair_fraction == 0 or self.kind == "random", "layout.pair_fraction",
+                 "partners are placed only in the random layout")
+        _require_range(self.pair_separation, "layout.pair_separation", low=0.0)
 
 
 @dataclass

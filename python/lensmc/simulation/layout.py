@@ -9,6 +9,10 @@ Two layouts:
   image's half-size plus half a pixel of pixel response, so no two objects' light overlaps.
 * ``random``: uniform positions over a square field of area n_galaxies / galaxy_density,
   keeping `border` from the edges; close neighbours and blends occur as they would.
+  Optionally (``pair_fraction`` > 0) a fraction of the galaxies is then moved next to a
+  partner galaxy, at a separation uniform in ``pair_separation``: close pairs on demand,
+  for tests of neighbour handling. The extra random draws happen only then, so fields
+  without pairs are unchanged.
 """
 
 from __future__ import annotations
@@ -77,4 +81,38 @@ def place_objects(layout: LayoutConfig, re: FloatArray, galaxy_model: GalaxyMode
         # A border wider than the field would invert the interval.
         border = min(layout.border / pixel_scale, (side - 1) / 2.0)
         x, y = rng.uniform(border, side - 1 - border, size=(2, n))
+        if layout.pair_fraction > 0:
+            _place_partners(x, y, min(layout.n_galaxies, n), layout, pixel_scale,
+                            (border, side - 1 - border), rng)
     return (side, side), x, y
+
+
+#: Random angles tried for a moved galaxy before it is placed towards the field's centre.
+_PARTNER_TRIES = 32
+
+
+def _place_partners(x: FloatArray, y: FloatArray, n_galaxies: int, layout: LayoutConfig,
+                    pixel_scale: float, bounds: Tuple[float, float],
+                    rng: np.random.Generator) -> None:
+    """Move round(pair_fraction n_galaxies) galaxies (in place) next to as many distinct
+    partner galaxies, at a separation uniform in ``pair_separation`` and a random angle
+    (redrawn while the position would leave `bounds`)."""
+    n_moved = min(int(round(layout.pair_fraction * n_galaxies)), n_galaxies // 2)
+    if n_moved == 0:
+        return
+    order = rng.permutation(n_galaxies)
+    moved, partner = order[:n_moved], order[n_moved:2 * n_moved]
+    low, high = (s / pixel_scale for s in layout.pair_separation)
+    distance = rng.uniform(low, high, size=n_moved)
+    angle = rng.uniform(0.0, 2.0 * np.pi, size=(_PARTNER_TRIES, n_moved))
+    centre = 0.5 * (bounds[0] + bounds[1])
+    for k in range(n_moved):
+        px, py = x[partner[k]], y[partner[k]]
+        for theta in angle[:, k]:
+            nx, ny = px + distance[k] * np.cos(theta), py + distance[k] * np.sin(theta)
+            if bounds[0] <= nx <= bounds[1] and bounds[0] <= ny <= bounds[1]:
+                break
+        else:  # a partner in a corner: towards the centre, which stays inside
+            theta = np.arctan2(centre - py, centre - px)
+            nx, ny = px + distance[k] * np.cos(theta), py + distance[k] * np.sin(theta)
+        x[moved[k]], y[moved[k]] = nx, ny
