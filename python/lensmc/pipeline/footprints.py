@@ -10,7 +10,9 @@ The noise is the one a joint fit of all exposures sees: the per-pixel noise of t
 exposure (robust: 1.4826 x the median absolute deviation of a regular subsample of its
 usable pixels, in e-/s at the run's zero point) over the square root of the number of
 exposures. An object without a usable FLUX_RADIUS (SEP gives none for some blended or
-faint objects) gets the catalogue's median.
+faint objects, and sometimes for none at all) takes its half-light radius from SEP's A,
+the rms extent along the major axis: an exponential disc of scale length h has
+A = sqrt(3) h, so r_50 = 1.678 A / sqrt(3); failing both, the catalogue's median.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ __all__ = ["FOOTPRINT_MAX_RADIUS", "exposure_noise", "catalogue_footprints"]
 
 #: Footprint radii are capped here, arcsec: a bright galaxy must not merge a whole field.
 FOOTPRINT_MAX_RADIUS = 6.0
+#: Half-light radius of an exponential disc over its rms extent along one axis, 1.678/√3.
+_HALF_LIGHT_PER_RMS = 1.678 / np.sqrt(3.0)
 #: Pixels sampled for the noise estimate (a regular stride over the image).
 _NOISE_SAMPLE = 1 << 16
 
@@ -70,6 +74,9 @@ def catalogue_footprints(catalogue: Mapping[str, np.ndarray],
     if not (np.isfinite(noise) and noise > 0 and np.isfinite(scale) and scale > 0):
         return np.zeros(n)
     size = np.asarray(catalogue["size"], dtype=np.float64)
+    a = np.asarray(catalogue.get("a", np.full(n, np.nan)), dtype=np.float64)
+    from_a = _HALF_LIGHT_PER_RMS * a
+    size = np.where(np.isfinite(size) & (size > 0), size, from_a)
     known = np.isfinite(size) & (size > 0)
     if np.any(known):
         size = np.where(known, size, np.median(size[known]))

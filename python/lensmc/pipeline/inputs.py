@@ -638,7 +638,8 @@ def read_catalogue(source, wcs=None, name=None):
         which are measured as off-image), ``size`` (FLUX_RADIUS, the half-light radius in
         pixels, when the catalogue has it, as SEP's and SExtractor's do; else NaN: the
         pipeline then measures it to size the stamps), ``flux`` (FLUX, e-/s at the run's
-        zero point, when the catalogue has it, else NaN: used only for light footprints).
+        zero point, when the catalogue has it, else NaN) and ``a`` (A, the semi-major rms
+        size in pixels, as SEP gives it, else NaN): both used only for light footprints.
 
     Raises
     ------
@@ -702,5 +703,8 @@ def read_catalogue(source, wcs=None, name=None):
     flux = np.full(len(ids), np.nan)
     if "FLUX" in names:
         flux = _column(table, names["FLUX"], name)
+    a = np.full(len(ids), np.nan)
+    if "A" in names:
+        a = _column(table, names["A"], name)
     return {"id": ids, "ra": ra.astype(np.float64), "dec": dec.astype(np.float64),
-            "size": size, "flux": flux}
+            "size": size, "flux": flux, "a": a}
