@@ -637,7 +637,9 @@ def read_catalogue(source, wcs=None, name=None):
         ``id`` (int64), ``ra`` and ``dec`` (float64, degrees; NaN for unusable positions,
         which are measured as off-image), ``size`` (FLUX_RADIUS, the half-light radius in
         pixels, when the catalogue has it, as SEP's and SExtractor's do; else NaN: the
-        pipeline then measures it to size the stamps).
+        pipeline then measures it to size the stamps), ``flux`` (FLUX, e-/s at the run's
+        zero point, when the catalogue has it, else NaN) and ``a`` (A, the semi-major rms
+        size in pixels, as SEP gives it, else NaN): both used only for light footprints.
 
     Raises
     ------
@@ -698,5 +700,11 @@ def read_catalogue(source, wcs=None, name=None):
     size = np.full(len(ids), np.nan)
     if "FLUX_RADIUS" in names:
         size = _column(table, names["FLUX_RADIUS"], name)
+    flux = np.full(len(ids), np.nan)
+    if "FLUX" in names:
+        flux = _column(table, names["FLUX"], name)
+    a = np.full(len(ids), np.nan)
+    if "A" in names:
+        a = _column(table, names["A"], name)
     return {"id": ids, "ra": ra.astype(np.float64), "dec": dec.astype(np.float64),
-            "size": size}
+            "size": size, "flux": flux, "a": a}
