@@ -340,8 +340,10 @@ TEST(MeasureStages, SummarySetsEstimatesWeightsAndFlagsFromItsInputs) {
   EXPECT_DOUBLE_EQ(r.bulge_fraction, 25.0 / 126.0);
   EXPECT_EQ(r.map[param::e2], in.sampling.map_point[7 + param::e2]);
   EXPECT_EQ(r.map[param::flux_bulge], 21.0);
-  // Posterior variances 0.02 and 0.04 plus the chain mean's Monte Carlo variance (ESS 8, 9).
-  const double e_var = 0.5 * (0.02 * (1 + 1.0 / 8) + 0.04 * (1 + 1.0 / 9));
+  // Sample variances 0.02 and 0.04 of correlated chains (ESS 8, 9): the posterior variance
+  // C / (1 - 1/E), plus the chain mean's Monte Carlo variance C / E on top of it.
+  const double e_var = 0.5 * (0.02 * (1 + 1.0 / 8) / (1 - 1.0 / 8) +
+                              0.04 * (1 + 1.0 / 9) / (1 - 1.0 / 9));
   EXPECT_DOUBLE_EQ(r.e_var, e_var);
   EXPECT_DOUBLE_EQ(r.weight, 1.0 / (e_var + config.shape_noise * config.shape_noise));
   EXPECT_GT(r.weight_kids, 0.0);

@@ -81,12 +81,14 @@ def test_psf_moments_of_a_sheared_gaussian():
 # ---------------------------------------------------------------- FITS grid
 
 
-def write_grid(path, xs, ys, oversampling=OVERSAMPLING, bad=None):
+def write_grid(path, xs, ys, oversampling=OVERSAMPLING, bad=None, pixel_included=None):
     images = np.array([truth_image(x, y, effective=False) for x, y in zip(xs, ys)])
     if bad is not None:
         images[bad] = np.nan
     cube = fits.ImageHDU(images)
     cube.header["OVERSAMP"] = oversampling
+    if pixel_included is not None:
+        cube.header["PIXRESP"] = pixel_included
     table = fits.BinTableHDU.from_columns([fits.Column("X", "D", array=np.asarray(xs, float)),
                                            fits.Column("Y", "D", array=np.asarray(ys, float))])
     fits.HDUList([fits.PrimaryHDU(), cube, table]).writeto(path, overwrite=True)
@@ -114,6 +116,17 @@ def test_grid_interpolates_between_its_nodes_and_is_valid_on_their_hull(grid_fil
     assert model.valid(0.0, SIZE) and not model.valid(-1.0, 10.0)
     with pytest.raises(PSFInvalidError, match="outside"):
         model.at(SIZE + 5.0, 10.0)
+
+
+def test_grid_pixresp_says_whether_the_images_include_the_pixel(tmp_path):
+    # The simulator's PSF files write PIXRESP = F for images without the pixel response;
+    # the grid reader must then apply it, and must not apply it twice for PIXRESP = T.
+    xs, ys = [0.0, SIZE, 0.0], [0.0, 0.0, SIZE]
+    without = load_psf_model(write_grid(tmp_path / "f.fits", xs, ys, pixel_included=False))
+    unmarked = load_psf_model(write_grid(tmp_path / "u.fits", xs, ys))
+    included = load_psf_model(write_grid(tmp_path / "t.fits", xs, ys, pixel_included=True))
+    assert without.pixel_response and unmarked.pixel_response
+    assert not included.pixel_response
 
 
 def test_position_quantum_keeps_the_psf_ellipticity_within_1e_4(grid_file):

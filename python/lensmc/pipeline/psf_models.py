@@ -511,8 +511,9 @@ class PIFFModel(_BoxModel):
 class GridPSFModel(PSFModel):
     """A FITS grid of PSF images at known positions, interpolated linearly in position.
 
-    File layout: a 3-D image HDU (N, n, n) of oversampled PSF images (odd n, centred, no
-    pixel response unless header PIXRESP = F) with header OVERSAMP, and a table HDU with
+    File layout: a 3-D image HDU (N, n, n) of oversampled PSF images (odd n, centred,
+    without the pixel response unless header PIXRESP = T, as the simulator's PSF files
+    mark it) with header OVERSAMP, and a table HDU with
     columns X and Y, the 0-based pixel positions of the N images. The interpolation is
     barycentric on the Delaunay triangulation of the positions; the valid region is their
     convex hull (a regular grid's rectangle).
@@ -547,7 +548,9 @@ class GridPSFModel(PSFModel):
                                            f"give the oversampling")
             oversampling = header["OVERSAMP"]
         self.oversampling = _check_oversampling(oversampling, f"{path}")
-        self.pixel_response = bool(header.get("PIXRESP", True))
+        # PIXRESP says whether the images already include the pixel (T): then the
+        # convolver must not apply it again.
+        self.pixel_response = not bool(header.get("PIXRESP", False))
         if len(xs) != images.shape[0] or len(xs) < 3:
             raise InvalidArgumentError(f"{path}: {images.shape[0]} PSF images but {len(xs)} "
                                        f"positions (at least 3 needed)")

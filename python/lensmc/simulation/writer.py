@@ -36,7 +36,8 @@ PSFMODEL  'DIFFRACTION' (built-in, then MODEL_E1/2, the applied isophote
           ellipticity, and the aperture keys), 'OPTICAL' (the same, with aberrations
           varying across the field: this is the PSF at the detector centre) or 'FILE'
           (then SOURCE)
-PIXRESP   F: the pixel response is not included
+PIXRESP   F: the pixel response is not included (T would mean it is, and the
+          measurement would not apply it again)
 ========  ==================================================================
 """
 
@@ -120,7 +121,7 @@ def write_psf(path: FilePath, psf: PSFImage, instrument: InstrumentConfig, psf_c
     header["PSFSCALE"] = (instrument.pixel_scale / psf.oversampling, "arcsec/oversampled pixel")
     header["PSF_E1"] = (psf.e1, "adaptive-moment (a-b)/(a+b), pixel frame")
     header["PSF_E2"] = (psf.e2, "adaptive-moment (a-b)/(a+b), pixel frame")
-    header["PIXRESP"] = (False, "pixel response included")
+    header["PIXRESP"] = (False, "pixel response included in the image")
     header["NORM"] = (1.0, "sum of the image")
     header["PSFMODEL"] = (psf.model.upper(), "built-in DIFFRACTION/OPTICAL model or FILE")
     if psf.model in ("diffraction", "optical"):
