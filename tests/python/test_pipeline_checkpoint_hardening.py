@@ -188,3 +188,16 @@ def test_temporary_files_of_a_killed_run_are_cleared(field, bank, complete, refe
     assert sorted(p.name for p in path.iterdir() if not p.name.startswith("tile-")) \
         == [".lock", "manifest.json"]
     assert [f.name for f in tile_files(path)] == [f.name for f in files]
+
+
+def test_fingerprint_covers_the_footprints_when_the_run_uses_them():
+    # Footprint grouping reads the catalogue's fluxes and sizes: a catalogue edited only
+    # there must not resume another run's tiles.
+    from lensmc.pipeline.checkpoint import fingerprint
+
+    cat = {k: np.arange(3, dtype=np.float64) for k in ("id", "ra", "dec", "size")}
+    plain = fingerprint([], [], cat, {})
+    wide = fingerprint([], [], dict(cat, footprint=np.array([1.0, 2.0, 3.0])), {})
+    narrow = fingerprint([], [], dict(cat, footprint=np.array([1.0, 2.0, 2.5])), {})
+    assert len({plain, wide, narrow}) == 3
+    assert plain == fingerprint([], [], dict(cat), {})

@@ -72,7 +72,8 @@ def fingerprint(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInput],
     ----------
     exposures, psfs : sequences of ExposureInput and PSFInput
     catalogue : dict of numpy.ndarray
-        ``id``, ``ra``, ``dec``, ``size``.
+        ``id``, ``ra``, ``dec``, ``size``, and ``footprint`` when the run groups or masks
+        by light footprints (they come from the catalogue's fluxes and sizes).
     settings : mapping
         Every setting of the run as plain values (pipeline and measurement configs).
     """
@@ -84,8 +85,9 @@ def fingerprint(exposures: Sequence[ExposureInput], psfs: Sequence[PSFInput],
                "psfs": [(p.name, p.oversampling, p.centre,
                          None if p.image is None else p.image.shape) for p in psfs]}
     digest.update(json.dumps(summary, sort_keys=True, default=str).encode())
-    for key in ("id", "ra", "dec", "size"):
-        digest.update(np.ascontiguousarray(catalogue[key]).tobytes())
+    for key in ("id", "ra", "dec", "size", "footprint"):
+        if key in catalogue:
+            digest.update(np.ascontiguousarray(catalogue[key]).tobytes())
     for e in exposures:
         for array in (e.image, e.weight, e.mask, e.segmentation):
             digest.update(b"-" if array is None else np.ascontiguousarray(array).tobytes())
