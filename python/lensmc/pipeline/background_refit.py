@@ -13,8 +13,8 @@ the noise.
 
 The fix here: after the first fit, render the group's fitted model (its MAP) in each
 exposure and compute how far it moves the clipped median of the background pixels: the
-level c at which the pixels' expected signs balance, sum_i E[sign(x_i - c); |x_i - c| < 3σ]
-= 0 for x_i = s_i + σ z (:func:`median_shift`). Where the model s_i is far below the noise
+level c at which the pixels' expected signs balance,
+sum_i E[sign(x_i - c); abs(x_i - c) < 3σ] = 0 for x_i = s_i + σ z (:func:`median_shift`). Where the model s_i is far below the noise
 that is its mean; pixels far above it (a group without segmentation, where the galaxy
 itself is among the background pixels) move the median by one rank each, not by their
 value. That level is added back to the data and the group is fitted again.
@@ -59,7 +59,7 @@ def median_shift(signal: np.ndarray, sigma: float) -> float:
     Returns
     -------
     float
-        The level c with sum_i E[sign(s_i + σz - c); |s_i + σz - c| < 3σ] = 0, by Newton
+        The level c with sum_i E[sign(s_i + σz - c); abs(s_i + σz - c) < 3σ] = 0, by Newton
         steps from 0 (the mean of `signal` when it is far below σ).
     """
     signal = np.asarray(signal, dtype=np.float64).ravel()
