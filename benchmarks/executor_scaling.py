@@ -5,7 +5,7 @@ on the same input in one run, and the Dask path's overhead per object.
     .venv/bin/python benchmarks/executor_scaling.py [--galaxies 400] [--json out.json]
 
 The input is a simulated grid field (one exposure, read by windows from its file) measured
-MAP only in 10" tiles. Cases: in this process (1 worker), a local pool of 2 processes, a
+MAP only in 10" tiles (`--tile-size`). Cases: in this process (1 worker), a local pool of 2 processes, a
 LocalCluster of 1 and of 2 single-threaded worker processes. Every case must give the
 same catalogue (checked). The wall time of a case includes sending the inputs and the
 tiles but not starting the pool or the cluster (started before the clock, as a long-lived
@@ -29,6 +29,8 @@ import numpy as np
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--galaxies", type=int, default=400)
+    parser.add_argument("--tile-size", type=float, default=10.0,
+                        help="sky tile side, arcsec (default 10; Dask's cost is per tile)")
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
 
@@ -47,7 +49,7 @@ def main():
     config.shear.n_clones = 1
     fit = MeasureConfig()
     fit.map_only = True
-    pipeline = PipelineConfig(tile_size=10.0)
+    pipeline = PipelineConfig(tile_size=args.tile_size)
     bank = TemplateBank()
     results = {}
     with tempfile.TemporaryDirectory() as tmp:
