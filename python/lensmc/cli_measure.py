@@ -116,6 +116,14 @@ def add_measure_parser(subparsers):
                      help="friend-of-friend linking length (default 1)")
     fit.add_argument("--max-group-size", type=int, metavar="N",
                      help="larger groups are measured object by object, flagged (default 5)")
+    fit.add_argument("--grouping", choices=("fof", "footprint"),
+                     help="fof (default): friend-of-friend groups at --r-friend; footprint: "
+                          "also merge groups whose light footprints overlap")
+    fit.add_argument("--mask-footprints", action="store_true",
+                     help="mask other objects' light footprints as well as their segments")
+    fit.add_argument("--no-background-refit", action="store_true",
+                     help="skip the second fit with the fitted model's light taken out of "
+                          "the local background (faster; biases m by about +1.5e-3)")
     fit.add_argument("--noise", choices=("background", "weight"),
                      help="pixel weights from the local background (default) or the maps")
     fit.add_argument("--star-size-cut", type=float, metavar="ARCSEC",
@@ -289,10 +297,13 @@ def run_measure(args):
         raise InvalidArgumentError(f"measurement settings: {error}") from None
     config = PipelineConfig()
     for option, name in (("r_friend", "r_friend"), ("max_group_size", "max_group_size"),
-                         ("noise", "noise"), ("tile_size", "tile_size")):
+                         ("noise", "noise"), ("tile_size", "tile_size"),
+                         ("grouping", "grouping")):
         if getattr(args, option) is not None:
             setattr(config, name, getattr(args, option))
     config.calibrate = None if args.calibrate == "none" else args.calibrate
+    config.mask_footprints = args.mask_footprints
+    config.background_refit = not args.no_background_refit
     config.validate()
     detection = DetectionConfig()
     for option, name in (("detect_threshold", "threshold"), ("detect_min_area", "min_area"),
