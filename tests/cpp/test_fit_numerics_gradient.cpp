@@ -109,43 +109,17 @@ namespace {
 constexpr int kStamp = 32;
 constexpr double kPixel = 0.1;
 
-std::shared_ptr<const lensmc::TemplateBank> bank() { return lensmc::testing::shared_bank(); }
-
 /// A round Gaussian PSF of σ = 0.08" on the ×3 grid, built once.
 std::shared_ptr<const lensmc::PSFConvolver> convolver() {
   static const auto c = lensmc::testing::round_gaussian_convolver(kStamp, kPixel);
   return c;
 }
 
-struct Galaxy {
-  GalaxyParams params;
-  double flux_disc, flux_bulge;
-  std::array<double, 2> position;
-};
+using Galaxy = lensmc::testing::StampGalaxy;
 
 std::unique_ptr<lensmc::Likelihood> simulate(const std::vector<Galaxy>& galaxies,
                                              std::uint64_t seed) {
-  const lensmc::Jacobian jacobian{kPixel, 0.0, 0.0, kPixel};
-  const lensmc::GalaxyRenderer renderer(bank(), convolver(), jacobian);
-  lensmc::RenderWorkspace ws(*convolver());
-  const int pixels = kStamp * kStamp;
-  std::vector<double> image(pixels, 0.0), disc(pixels), bulge(pixels);
-  lensmc::ExposureStamp x;
-  for (const Galaxy& g : galaxies) {
-    GalaxyParams p = g.params;
-    p.du += kPixel * (g.position[0] - kStamp / 2);
-    p.dv += kPixel * (g.position[1] - kStamp / 2);
-    renderer.render(p, ws, disc.data(), bulge.data());
-    for (int i = 0; i < pixels; ++i) image[i] += g.flux_disc * disc[i] + g.flux_bulge * bulge[i];
-    x.positions.push_back(g.position);
-  }
-  lensmc::Rng rng(seed);
-  for (double& v : image) v += rng.normal();
-  x.data = image;
-  x.weight.assign(pixels, 1.0);
-  x.convolver = convolver();
-  x.jacobian = jacobian;
-  return std::make_unique<lensmc::Likelihood>(bank(), std::vector<lensmc::ExposureStamp>{x});
+  return lensmc::testing::simulate_likelihood(galaxies, seed, convolver(), kPixel);
 }
 
 /// Pre-optimise `likelihood` with and without the gradient; expect the same optimum within

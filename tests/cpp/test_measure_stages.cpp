@@ -39,40 +39,15 @@ std::shared_ptr<const lensmc::PSFConvolver> convolver() {
   return c;
 }
 
-const lensmc::Jacobian kJacobian{kPixel, 0.0, 0.0, kPixel};
 
-struct Galaxy {
-  GalaxyParams params;
-  double flux_disc = 0, flux_bulge = 0;
-  std::array<double, 2> position = {kStamp / 2, kStamp / 2};
-};
+using Galaxy = lensmc::testing::StampGalaxy;
 
-/// A likelihood of one noisy exposure of `galaxies` (params' du, dv offset each from its
-/// nominal position).
+/// A likelihood of one noisy exposure of `galaxies`.
 std::unique_ptr<Likelihood> simulate(const std::vector<Galaxy>& galaxies, std::uint64_t seed) {
-  const lensmc::GalaxyRenderer renderer(bank(), convolver(), kJacobian);
-  lensmc::RenderWorkspace ws(*convolver());
-  const int pixels = kStamp * kStamp;
-  std::vector<double> image(pixels, 0.0), disc(pixels), bulge(pixels);
-  lensmc::ExposureStamp x;
-  for (const Galaxy& g : galaxies) {
-    GalaxyParams p = g.params;
-    p.du += kPixel * (g.position[0] - kStamp / 2);
-    p.dv += kPixel * (g.position[1] - kStamp / 2);
-    renderer.render(p, ws, disc.data(), bulge.data());
-    for (int i = 0; i < pixels; ++i) image[i] += g.flux_disc * disc[i] + g.flux_bulge * bulge[i];
-    x.positions.push_back(g.position);
-  }
-  lensmc::Rng rng(seed);
-  for (double& v : image) v += kSigma * rng.normal();
-  x.data = image;
-  x.weight.assign(pixels, 1.0 / (kSigma * kSigma));
-  x.convolver = convolver();
-  x.jacobian = kJacobian;
-  return std::make_unique<Likelihood>(bank(), std::vector<lensmc::ExposureStamp>{x});
+  return lensmc::testing::simulate_likelihood(galaxies, seed, convolver(), kPixel, kSigma);
 }
 
-const Galaxy kDisc{{0.2, -0.1, 0.35, 0.03, -0.02}, 1000.0, 100.0};
+const Galaxy kDisc{{0.2, -0.1, 0.35, 0.03, -0.02}, 1000.0, 100.0, {kStamp / 2, kStamp / 2}};
 
 std::vector<Galaxy> pair() {
   // 1" apart: the wings overlap.

@@ -3,10 +3,15 @@
 
 #include <gtest/gtest.h>
 #include <lensmc/errors.hpp>
+#include <lensmc/galaxy_renderer.hpp>
+#include <lensmc/likelihood.hpp>
 #include <lensmc/psf_convolver.hpp>
+#include <lensmc/rng.hpp>
 #include <lensmc/template_bank.hpp>
 
+#include <array>
 #include <cmath>
+#include <cstdint>
 #include <exception>
 #include <memory>
 #include <string>
@@ -52,6 +57,44 @@ inline std::shared_ptr<const PSFConvolver> round_gaussian_convolver(int stamp_si
   ConvolverConfig config;
   config.stamp_size = stamp_size;
   return std::make_shared<const PSFConvolver>(PSFImage{psf.data(), size, size}, config);
+}
+
+/// A galaxy of a simulated stamp: its shape and offset, its fluxes and its nominal
+/// position (0-based pixels of the stamp).
+struct StampGalaxy {
+  GalaxyParams params;
+  double flux_disc = 0, flux_bulge = 0;
+  std::array<double, 2> position = {0, 0};
+};
+
+/// A likelihood of one square exposure of `galaxies` (each params' du, dv an offset from its
+/// nominal position), rendered with the shared bank and `convolver` on `pixel`-arcsec
+/// pixels, plus Gaussian noise of rms `sigma` drawn from `seed`; weights 1/σ².
+inline std::unique_ptr<Likelihood> simulate_likelihood(
+    const std::vector<StampGalaxy>& galaxies, std::uint64_t seed,
+    const std::shared_ptr<const PSFConvolver>& convolver, double pixel, double sigma = 1.0) {
+  const int stamp = convolver->stamp_size();
+  const Jacobian jacobian{pixel, 0.0, 0.0, pixel};
+  const GalaxyRenderer renderer(shared_bank(), convolver, jacobian);
+  RenderWorkspace ws(*convolver);
+  const int pixels = stamp * stamp;
+  std::vector<double> image(pixels, 0.0), disc(pixels), bulge(pixels);
+  ExposureStamp x;
+  for (const StampGalaxy& g : galaxies) {
+    GalaxyParams p = g.params;
+    p.du += pixel * (g.position[0] - stamp / 2);
+    p.dv += pixel * (g.position[1] - stamp / 2);
+    renderer.render(p, ws, disc.data(), bulge.data());
+    for (int i = 0; i < pixels; ++i) image[i] += g.flux_disc * disc[i] + g.flux_bulge * bulge[i];
+    x.positions.push_back(g.position);
+  }
+  Rng rng(seed);
+  for (double& v : image) v += sigma * rng.normal();
+  x.data = image;
+  x.weight.assign(pixels, 1.0 / (sigma * sigma));
+  x.convolver = convolver;
+  x.jacobian = jacobian;
+  return std::make_unique<Likelihood>(shared_bank(), std::vector<ExposureStamp>{x});
 }
 
 }  // namespace lensmc::testing
