@@ -137,6 +137,81 @@ def _usable(exposure):
     return good
 
 
+def _pixel_shift(source_wcs, target_wcs, shape):
+    """(dx, dy) when `target_wcs` maps every pixel of `source_wcs` to itself plus (dx, dy),
+    as for dithers that differ only in CRPIX; None otherwise.
+
+    Two WCSs identical but for CRPIX and free of pixel-level distortion tables (which are
+    tied to absolute pixels) map pixel p to p + (CRPIX_target - CRPIX_source) exactly, for
+    any projection: the sky point of p is the same function of p - CRPIX in both. The
+    nearest target pixel is then floor(p + d + 0.5), which is what the full transform
+    gives whenever its rounding error (~1e-10 px) cannot move p + d across a half-pixel
+    boundary: the shift is used only when frac(d) is at least 1e-4 from 0.5 and the full
+    transform agrees with it to 1e-6 px at the grid's corners and centre (which also keeps
+    out grids reaching beyond a projection's domain, convex for every FITS projection,
+    where the full transform gives no pixel).
+    """
+    try:
+        from astropy.wcs import WCS
+    except ImportError:  # pragma: no cover - astropy is a dependency
+        return None
+    if not (isinstance(source_wcs, WCS) and isinstance(target_wcs, WCS)):
+        return None
+    if source_wcs.naxis != 2 or target_wcs.naxis != 2:
+        return None
+    for w in (source_wcs, target_wcs):
+        if w.sip is not None or any(t is not None for t in (w.cpdis1, w.cpdis2, w.det2im1,
+                                                                w.det2im2)):
+            return None
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        headers = [w.to_header(relax=True) for w in (source_wcs, target_wcs)]
+    for h in headers:
+        for key in ("CRPIX1", "CRPIX2"):
+            h.remove(key, ignore_missing=True)
+    if headers[0].tostring() != headers[1].tostring():
+        return None
+    # astropy pixel coordinates are 0-based, CRPIX 1-based: the offset is the same.
+    d = np.asarray(target_wcs.wcs.crpix, dtype=np.float64) - np.asarray(
+        source_wcs.wcs.crpix, dtype=np.float64)
+    if not np.all(np.isfinite(d)) or np.any(np.abs(d - np.floor(d) - 0.5) < 1e-4):
+        return None
+    ny, nx = shape
+    x = np.array([0.0, nx - 1.0, 0.0, nx - 1.0, 0.5 * (nx - 1)])
+    y = np.array([0.0, 0.0, ny - 1.0, ny - 1.0, 0.5 * (ny - 1)])
+    with warnings.catch_warnings(), np.errstate(invalid="ignore"):
+        warnings.simplefilter("ignore")
+        ra, dec = source_wcs.pixel_to_world_values(x, y)
+        tx, ty = target_wcs.world_to_pixel_values(ra, dec)
+    if not (np.all(np.abs(np.asarray(tx) - (x + d[0])) < 1e-6) and
+            np.all(np.abs(np.asarray(ty) - (y + d[1])) < 1e-6)):
+        return None
+    return float(d[0]), float(d[1])
+
+
+def _integer_shift(source_wcs, target_wcs, shape):
+    """(kx, ky) when every source pixel's nearest target pixel is itself plus (kx, ky)
+    (:func:`_pixel_shift` rounded: floor(p + d + 0.5) = p + floor(d + 0.5) for integer p
+    when frac(d) is not near 0.5); None otherwise."""
+    shift = _pixel_shift(source_wcs, target_wcs, shape)
+    if shift is None:
+        return None
+    return int(np.floor(shift[0] + 0.5)), int(np.floor(shift[1] + 0.5))
+
+
+def _shifted(array, shift, shape, fill):
+    """out[y, x] = array[y + ky, x + kx] on a `shape` grid, `fill` where that is outside."""
+    kx, ky = shift
+    ny, nx = shape
+    tny, tnx = array.shape
+    out = np.full(shape, fill, dtype=array.dtype)
+    y0, y1 = max(0, -ky), min(ny, tny - ky)
+    x0, x1 = max(0, -kx), min(nx, tnx - kx)
+    if y0 < y1 and x0 < x1:
+        out[y0:y1, x0:x1] = array[y0 + ky:y1 + ky, x0 + kx:x1 + kx]
+    return out
+
+
 def _map_grid(source_wcs, target_wcs, shape, target_shape):
     """For each pixel of a `shape` grid (source WCS), the nearest target pixel index, in
     row chunks; yields (row slice, flat target index or -1 outside)."""
@@ -188,6 +263,13 @@ def _detection_image(exposures, config, zero_point):
         if exposure is reference or _same_grid(reference, exposure):
             total += np.where(good, values, 0.0)
             count += good
+            continue
+        shift = _integer_shift(reference.wcs, exposure.wcs, reference.image.shape)
+        if shift is not None:
+            # The same sums as below, by slicing: a pixel shift maps rows to rows.
+            ok = _shifted(good, shift, reference.image.shape, False)
+            total += np.where(ok, _shifted(values, shift, reference.image.shape, 0.0), 0.0)
+            count += ok
             continue
         flat_values, flat_good = values.ravel(), good.ravel()
         for rows, index in _map_grid(reference.wcs, exposure.wcs, reference.image.shape,
@@ -318,6 +400,10 @@ def remap_segmentation(segmentation, reference, exposure):
                                    f"reference image's {reference.image.shape}")
     if exposure is reference or _same_grid(reference, exposure):
         return np.ascontiguousarray(segmentation, dtype=np.int64)
+    shift = _integer_shift(exposure.wcs, reference.wcs, exposure.image.shape)
+    if shift is not None:
+        return _shifted(np.asarray(segmentation, dtype=np.int64), shift, exposure.image.shape,
+                        0)
     out = np.zeros(exposure.image.shape, dtype=np.int64)
     flat = segmentation.ravel()
     for rows, index in _map_grid(exposure.wcs, reference.wcs, exposure.image.shape,
