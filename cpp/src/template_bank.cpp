@@ -75,22 +75,65 @@ void cosine_rule(const Profile& profile, const detail::GaussLegendre& rule, doub
 }
 
 /// Values, first and second derivatives of T_raw on κ_i = i h for i in [first, last).
+///
+/// The phases e^{iκ_i x_j} follow the recurrence e^{iκ_{i+1} x_j} = e^{iκ_i x_j} e^{ih x_j},
+/// and each κ's three sums run over j in order. Four consecutive κ are summed in one pass
+/// over j (four independent chains of additions instead of one, which the processor
+/// overlaps); the phases and every sum see the same operations in the same order as one κ
+/// at a time, so the tables are bit for bit those of the plain loop. The complex products
+/// are written out (as the compiler's own, without its NaN fix-up: the phases have modulus
+/// 1).
 void tabulate(const std::vector<double>& x, const std::vector<double>& c, double h,
               std::size_t first, std::size_t last, double* value, double* d1, double* d2) {
   const std::size_t n = x.size();
-  std::vector<std::complex<double>> phase(n), step(n);
+  // c_j x_j and c_j x_j x_j, as the plain loop's left-to-right products form them.
+  std::vector<double> re(n), im(n), step_re(n), step_im(n), cx(n), cxx(n);
   for (std::size_t j = 0; j < n; ++j) {
-    phase[j] = std::polar(1.0, static_cast<double>(first) * h * x[j]);
-    step[j] = std::polar(1.0, h * x[j]);
+    const std::complex<double> phase = std::polar(1.0, static_cast<double>(first) * h * x[j]);
+    const std::complex<double> step = std::polar(1.0, h * x[j]);
+    re[j] = phase.real();
+    im[j] = phase.imag();
+    step_re[j] = step.real();
+    step_im[j] = step.imag();
+    cx[j] = c[j] * x[j];
+    cxx[j] = cx[j] * x[j];
   }
-  for (std::size_t i = first; i < last; ++i) {
+  // (a + ib)(c + id) = (ac - bd) + i(ad + bc), as std::complex computes it.
+  const auto advance = [&](std::size_t j, double& pr, double& pi) {
+    const double r = pr * step_re[j] - pi * step_im[j];
+    const double i = pr * step_im[j] + pi * step_re[j];
+    pr = r;
+    pi = i;
+  };
+  std::size_t i = first;
+  constexpr std::size_t kBlock = 4;
+  for (; i + kBlock <= last; i += kBlock) {
+    double s0[kBlock] = {}, s1[kBlock] = {}, s2[kBlock] = {};
+    for (std::size_t j = 0; j < n; ++j) {
+      double pr = re[j], pi = im[j];
+      const double cj = c[j], cxj = cx[j], cxxj = cxx[j];
+      for (std::size_t b = 0; b < kBlock; ++b) {
+        s0[b] += cj * pr;
+        s1[b] -= cxj * pi;
+        s2[b] -= cxxj * pr;
+        advance(j, pr, pi);
+      }
+      re[j] = pr;
+      im[j] = pi;
+    }
+    for (std::size_t b = 0; b < kBlock; ++b) {
+      value[i + b] = s0[b];
+      d1[i + b] = s1[b];
+      d2[i + b] = s2[b];
+    }
+  }
+  for (; i < last; ++i) {
     double s0 = 0.0, s1 = 0.0, s2 = 0.0;
     for (std::size_t j = 0; j < n; ++j) {
-      const double cosine = phase[j].real(), sine = phase[j].imag();
-      s0 += c[j] * cosine;
-      s1 -= c[j] * x[j] * sine;
-      s2 -= c[j] * x[j] * x[j] * cosine;
-      phase[j] *= step[j];
+      s0 += c[j] * re[j];
+      s1 -= cx[j] * im[j];
+      s2 -= cxx[j] * re[j];
+      advance(j, re[j], im[j]);
     }
     value[i] = s0;
     d1[i] = s1;
