@@ -90,6 +90,21 @@ def test_an_exposure_of_another_shape_is_shifted_exactly(monkeypatch):
     assert fast[15 + 10, 30 - 25] == seg[10, 30]
 
 
+def test_exposures_taken_at_other_times_are_still_shifted():
+    a = tan_wcs((45.0, 35.5))
+    b = tan_wcs((46.3, 35.9))
+    for w, date, mjd in ((a, "2026-01-01T00:00:00", 61041.0),
+                         (b, "2026-01-01T00:20:00", 61041.0 + 1.0 / 72.0)):
+        w.wcs.dateobs, w.wcs.mjdobs = date, mjd
+        w.wcs.set()
+    assert detection._pixel_shift(a, b, SHAPE) == pytest.approx((1.3, 0.4))
+    # Any other difference of the headers (here the frame) takes the sky transform.
+    b.wcs.radesys = "FK5"
+    b.wcs.equinox = 2000.0
+    b.wcs.set()
+    assert detection._pixel_shift(a, b, SHAPE) is None
+
+
 @pytest.mark.parametrize("other", [
     dict(crval=(150.0, 2.0001)),          # another tangent point: not a pure shift
     dict(rotation_deg=0.01),              # another rotation

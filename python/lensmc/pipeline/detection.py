@@ -137,6 +137,11 @@ def _usable(exposure):
     return good
 
 
+#: WCS header keys of the time and place of an observation (DATE-OBS, MJD-OBS, OBSGEO-X, ...).
+_EPOCH_KEYS = ("DATE", "MJD", "OBSGEO", "TSTART", "TSTOP", "TELAPSE", "XPOSURE", "TIMESYS",
+               "TREFPOS", "TIMEUNIT")
+
+
 def _pixel_shift(source_wcs, target_wcs, shape):
     """(dx, dy) when `target_wcs` maps every pixel of `source_wcs` to itself plus (dx, dy),
     as for dithers that differ only in CRPIX; None otherwise.
@@ -167,8 +172,11 @@ def _pixel_shift(source_wcs, target_wcs, shape):
         warnings.simplefilter("ignore")
         headers = [w.to_header(relax=True) for w in (source_wcs, target_wcs)]
     for h in headers:
-        for key in ("CRPIX1", "CRPIX2"):
-            h.remove(key, ignore_missing=True)
+        # CRPIX, and the epoch and observatory of each exposure: dithers taken one after
+        # the other differ in these, which do not enter a celestial pixel-to-sky map.
+        for key in list(h.keys()):
+            if key in ("CRPIX1", "CRPIX2") or key.startswith(_EPOCH_KEYS):
+                del h[key]
     if headers[0].tostring() != headers[1].tostring():
         return None
     # astropy pixel coordinates are 0-based, CRPIX 1-based: the offset is the same.
