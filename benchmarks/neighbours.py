@@ -53,6 +53,7 @@ summary JSON to ``build/bench-neighbours/neighbours_<...>.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
@@ -142,11 +143,23 @@ def classes(ra, dec):
 def simulate_and_detect(args, field, directory):
     """One field: (exposures with segmentation, psfs, detection catalogue, truth)."""
     seed = args.seed + field
-    sim = simulate_field(simulation_config(args), directory, seed=seed, workers=1)
-    exposures = [load_exposure(f.image) for f in sim.exposures]
-    psfs = [load_psf(f.psf) for f in sim.exposures]
+    kept = Path(directory) / "truth.fits"
+    if args.keep is not None and kept.exists():
+        # A kept simulation is measured again as it is (same files, same detections).
+        from astropy.table import Table
+        images = sorted(Path(directory).glob("patch000_clone0_exp*[0-9].fits"))
+        exposures = [load_exposure(str(f)) for f in images]
+        psfs = [load_psf(str(Path(directory) / "patch000_psf.fits")) for _ in images]
+        truth = Table.read(kept)
+        if len(images) != args.exposures:
+            raise SystemExit(f"{directory}: {len(images)} exposures kept, not {args.exposures}")
+    else:
+        sim = simulate_field(simulation_config(args), directory, seed=seed, workers=1)
+        exposures = [load_exposure(f.image) for f in sim.exposures]
+        psfs = [load_psf(f.psf) for f in sim.exposures]
+        truth = sim.truth
     catalogue, exposures = detect_and_segment(exposures)
-    return exposures, psfs, catalogue, sim.truth
+    return exposures, psfs, catalogue, truth
 
 
 def measure(exposures, psfs, catalogue, route, mcmc, bank):
@@ -174,11 +187,80 @@ def errors_of(table, catalogue, truth):
     ok = galaxy & np.isfinite(g1) & np.isfinite(g2)
     de1 = g1 - np.asarray(truth["E1_SHEARED"])[t]
     de2 = g2 - np.asarray(truth["E2_SHEARED"])[t]
-    return de1, de2, ok, galaxy, np.asarray(table["FIT_FLAGS"], np.int64)
+    return (de1, de2, ok, galaxy, np.asarray(table["FIT_FLAGS"], np.int64),
+            np.asarray(table["E_VAR"], float), np.asarray(table["SHEAR_WEIGHT"], float))
+
+
+def field_directory(keep, field):
+    """A temporary directory, or KEEP/field<N> when the simulations are kept."""
+    if keep is None:
+        return tempfile.TemporaryDirectory()
+    path = keep / f"field{field}"
+    path.mkdir(parents=True, exist_ok=True)
+    return contextlib.nullcontext(str(path))
+
+
+#: Row columns copied to the per-object table (those present in the catalogue).
+OBJECT_COLUMNS = ("OBJECT_ID", "GROUP_ID", "GROUP_SIZE", "G1", "G2", "E_VAR", "FLUX",
+                  "SNR", "RE", "BULGE_FRAC", "FIT_FLAGS", "SHEAR_WEIGHT", "CHI2", "DOF",
+                  "COVERAGE_FLUX", "UNMASKED_FRACTION", "STAMP_SIZE", "DELTA_RA",
+                  "DELTA_DEC")
+#: Truth columns copied (those present).
+TRUTH_COLUMNS = ("OBJECT_ID", "E1_SHEARED", "E2_SHEARED", "MAG", "FLUX", "RE", "BULGE_FRAC",
+                 "IS_STAR")
+
+
+def object_rows(table, catalogue, truth, klass, field, route):
+    """Every detection's row, its matched truth (TRUE_*), class and nearest detection."""
+    from astropy.table import Table
+    _, nearest = classes(np.asarray(catalogue["RA"]), np.asarray(catalogue["DEC"]))
+    match = match_catalogues(catalogue["RA"], catalogue["DEC"], truth["RA"], truth["DEC"])
+    index = np.asarray(match.index)
+    t = np.where(index >= 0, index, 0)
+    out = Table()
+    out["FIELD"] = np.full(len(catalogue), field)
+    out["ROUTE"] = np.full(len(catalogue), route)
+    out["DETECTION"] = np.arange(len(catalogue))
+    out["RA"] = np.asarray(catalogue["RA"])
+    out["DEC"] = np.asarray(catalogue["DEC"])
+    out["CLASS"] = klass
+    out["NEAREST"] = nearest
+    out["TRUTH_INDEX"] = index
+    for name in OBJECT_COLUMNS:
+        if name in table.colnames and np.ndim(table[name][0]) == 0:
+            out[name] = np.asarray(table[name])
+    for name in TRUTH_COLUMNS:
+        if name in truth.colnames:
+            out["TRUE_" + name] = np.where(index >= 0, np.asarray(truth[name])[t],
+                                           np.zeros(1, np.asarray(truth[name]).dtype))
+    return out
 
 
 def rms(de1, de2):
     return float(np.sqrt(np.mean(0.5 * (de1**2 + de2**2)))) if len(de1) else float("nan")
+
+
+def weighted_outliers(de1, de2, e_var, weight):
+    """Outliers among the rows with a shear weight, and the count expected from E_VAR.
+
+    A row whose error is legitimately large is not a misfit: with per-component variance
+    C_e, a Gaussian error exceeds OFF_LIMIT in modulus with probability
+    exp(-OFF_LIMIT^2 / (2 C_e)); the sum over the rows is the expected count (rows with a
+    non-finite E_VAR count as certain outliers, so the expectation is an upper bound).
+    """
+    off = np.hypot(de1, de2) > OFF_LIMIT
+    weighted = weight > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p = np.where(np.isfinite(e_var) & (e_var > 0),
+                     np.exp(-OFF_LIMIT**2 / (2.0 * e_var)), 1.0)
+    n_w = int(weighted.sum())
+    p_w = float(off[weighted].mean()) if n_w else float("nan")
+    return {"weighted_n": n_w, "weighted_off_count": int(off[weighted].sum()),
+            "weighted_off_fraction": p_w,
+            "weighted_off_err": float(np.sqrt(max(p_w * (1 - p_w), 1.0 / max(n_w, 1))
+                                              / max(n_w, 1))) if n_w else float("nan"),
+            "expected_off_count": float(p.sum()),
+            "weighted_expected_off_count": float(p[weighted].sum())}
 
 
 def statistics(per_route, klass, rng):
@@ -186,7 +268,7 @@ def statistics(per_route, klass, rng):
     out = {}
     n_total = len(klass)
     draws = [rng.integers(0, n_total, n_total) for _ in range(BOOTSTRAP)]
-    for route, (de1, de2, ok, galaxy, flags) in per_route.items():
+    for route, (de1, de2, ok, galaxy, flags, e_var, weight) in per_route.items():
         stats = {}
         boot = {}
         for c, name in enumerate(CLASSES):
@@ -207,6 +289,7 @@ def statistics(per_route, klass, rng):
                 "off_fraction": p, "off_count": int(off.sum()),
                 "off_err": float(np.sqrt(max(p * (1 - p), 1.0 / max(n, 1)) / max(n, 1))),
                 "flagged": int(np.count_nonzero(flags[sel] != 0)),
+                **weighted_outliers(d1, d2, e_var[sel], weight[sel]),
                 "galaxies_without_estimate": int(np.count_nonzero(galaxy & ~ok
                                                                   & (klass == c))),
             }
@@ -218,7 +301,9 @@ def statistics(per_route, klass, rng):
         off_all = np.hypot(de1[all_ok], de2[all_ok]) > OFF_LIMIT
         n_all = int(all_ok.sum())
         p_all = float(off_all.mean()) if n_all else float("nan")
-        stats["all"] = {"n": n_all, "rms": rms(de1[all_ok], de2[all_ok]),
+        stats["all"] = {**weighted_outliers(de1[all_ok], de2[all_ok], e_var[all_ok],
+                                            weight[all_ok]),
+                        "n": n_all, "rms": rms(de1[all_ok], de2[all_ok]),
                         "off_fraction": p_all, "off_count": int(off_all.sum()),
                         "off_err": float(np.sqrt(max(p_all * (1 - p_all), 1.0 / max(n_all, 1))
                                                  / max(n_all, 1)))}
@@ -234,8 +319,8 @@ def markdown(summary):
                  f"{summary['renderer']}; load before/after each route in the JSON.")
     lines.append("")
     lines.append("| route | class | N | rms(e - e_true) | ratio to isolated | off > 0.3 | "
-                 "flagged |")
-    lines.append("|---|---|---|---|---|---|---|")
+                 "expected from E_VAR | weight > 0: off > 0.3 (expected) | flagged |")
+    lines.append("|---|---|---|---|---|---|---|---|---|")
     for route, stats in summary["statistics"].items():
         for name in (*CLASSES, "all"):
             s = stats[name]
@@ -244,7 +329,9 @@ def markdown(summary):
                         else f"{s['rms']:.4f}")
             lines.append(f"| {route} | {name} | {s['n']} | {rms_text} | {ratio} | "
                          f"{100 * s['off_fraction']:.2f} ± {100 * s['off_err']:.2f} % "
-                         f"({s['off_count']}) | {s.get('flagged', '')} |")
+                         f"({s['off_count']}) | {s['expected_off_count']:.1f} | "
+                         f"{s['weighted_off_count']} of {s['weighted_n']} "
+                         f"({s['weighted_expected_off_count']:.1f}) | {s.get('flagged', '')} |")
     lines.append("")
     lines.append("| route | objects | CPU s/object | wall s/object | load before -> after |")
     lines.append("|---|---|---|---|---|")
@@ -268,6 +355,13 @@ def main():
     parser.add_argument("--galsim", action="store_true", help="draw with GalSim")
     parser.add_argument("--quick", action="store_true", help="one field of 200 galaxies")
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--keep", type=Path,
+                        help="keep each field's simulation in KEEP/field<N> (to re-measure "
+                             "single objects) instead of a temporary directory; a field "
+                             "already kept there is measured again without simulating")
+    parser.add_argument("--objects", type=Path,
+                        help="write every matched galaxy's row, truth and class to this "
+                             "FITS table (to look at the outliers one by one)")
     args = parser.parse_args()
     if args.quick:
         args.galaxies, args.fields = 200, 1
@@ -279,8 +373,9 @@ def main():
     per_route = {r: [] for r in routes}
     costs = {r: [] for r in routes}
     klasses = []
+    object_tables = []
     for field in range(args.fields):
-        with tempfile.TemporaryDirectory() as directory:
+        with field_directory(args.keep, field) as directory:
             log(f"field {field}: simulating and detecting (load {load()})")
             exposures, psfs, catalogue, truth = simulate_and_detect(args, field, directory)
             klass, _ = classes(np.asarray(catalogue["RA"]), np.asarray(catalogue["DEC"]))
@@ -290,9 +385,12 @@ def main():
                 log(f"field {field} route {route}: {cost}")
                 per_route[route].append(errors_of(table, catalogue, truth))
                 costs[route].append(cost)
+                if args.objects:
+                    object_tables.append(object_rows(table, catalogue, truth, klass,
+                                                     field, route))
     klass = np.concatenate(klasses)
-    merged = {r: tuple(np.concatenate([f[k] for f in per_route[r]]) for k in range(5))
-              for r in routes}
+    merged = {r: tuple(np.concatenate([f[k] for f in per_route[r]])
+                       for k in range(len(per_route[r][0]))) for r in routes}
     summary = {"fields": args.fields, "galaxies": args.galaxies, "exposures": args.exposures,
                "mcmc": args.mcmc, "renderer": "galsim" if args.galsim else "lensmc",
                "seed": args.seed, "routes": {r: route_settings(r) for r in routes},
@@ -305,6 +403,11 @@ def main():
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(summary, indent=1) + "\n")
     log(f"wrote {path}")
+    if args.objects:
+        from astropy.table import vstack
+        args.objects.parent.mkdir(parents=True, exist_ok=True)
+        vstack(object_tables).write(args.objects, overwrite=True)
+        log(f"wrote {args.objects}")
 
 
 if __name__ == "__main__":

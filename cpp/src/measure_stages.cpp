@@ -130,14 +130,13 @@ bool swap_bulge_mode(FitLayout& layout, const ParameterBox& box, const Optimiser
                      const MeasureConfig& config, unsigned long seed, OptimiserResult& best) {
   const Likelihood& likelihood = layout.likelihood();
   const ProfileConfig& profile = likelihood.bank().config();
-  // Only a flux-marginalised fit can tell the bulge-dominated mode from its fluxes alone.
-  if (layout.samples_fluxes() || !best.ok || !config.resolve_bulge_mode ||
-      profile.bulge_sersic_index != 1.0)
-    return false;
+  if (!best.ok || !config.resolve_bulge_mode || profile.bulge_sersic_index != 1.0) return false;
   const Prior& prior = likelihood.prior();
+  const double ratio = profile.bulge_size_ratio / profile.bulge_sersic_b();
+  constexpr double kPreferDisc = 1.0;  // ln L units
+  if (layout.samples_fluxes()) return swap_member_bulge_modes(layout, box, optimiser, seed, best);
   FluxSolution s;
   likelihood.marginal(shape_at(best.x.data()), layout.workspace(), &s);
-  const double ratio = profile.bulge_size_ratio / profile.bulge_sersic_b();
   if (!(s.flux[1] > s.flux[0] && best.x[param::re] * ratio >= prior.re_min)) return false;
   Vector mirror = best.x;
   mirror[param::re] *= ratio;
@@ -145,11 +144,44 @@ bool swap_bulge_mode(FitLayout& layout, const ParameterBox& box, const Optimiser
                                  box, layout.stride(), prior.e_max, optimiser, seed);
   FluxSolution t;
   likelihood.marginal(shape_at(alt.x.data()), layout.workspace(), &t);
-  constexpr double kPreferDisc = 1.0;  // ln L units
   if (!(alt.ok && alt.value >= best.value - kPreferDisc && t.flux[0] >= t.flux[1])) return false;
   alt.evaluations += best.evaluations;
   best = alt;
   return true;
+}
+
+bool swap_member_bulge_modes(FitLayout& layout, const ParameterBox& box,
+                             const OptimiserConfig& optimiser, unsigned long seed,
+                             OptimiserResult& best) {
+  const Likelihood& likelihood = layout.likelihood();
+  const ProfileConfig& profile = likelihood.bank().config();
+  const double ratio = profile.bulge_size_ratio / profile.bulge_sersic_b();
+  const double re_min = likelihood.prior().re_min;
+  const int stride = layout.stride();
+  constexpr double kPreferDisc = 1.0;  // ln L units, as for one object
+  bool swapped = false;
+  for (int k = 0; k < layout.objects(); ++k) {
+    const int o = k * stride;
+    const double disc = best.x[o + param::flux_disc], bulge = best.x[o + param::flux_bulge];
+    if (!(bulge > disc && best.x[o + param::re] * ratio >= re_min)) continue;
+    // The member's disc of the same light: size scaled, its fluxes exchanged; the other
+    // members start where they are, and everything is optimised again.
+    Vector mirror = best.x;
+    mirror[o + param::re] *= ratio;
+    mirror[o + param::flux_disc] = bulge;
+    mirror[o + param::flux_bulge] = disc;
+    OptimiserResult alt =
+        optimise(layout.target(), mirror, std::vector<bool>(layout.size(), true), box, stride,
+                 likelihood.prior().e_max, optimiser, seed + static_cast<unsigned long>(k));
+    if (!(alt.ok && alt.value >= best.value - kPreferDisc &&
+          alt.x[o + param::flux_disc] >= alt.x[o + param::flux_bulge]))
+      continue;
+    alt.evaluations += best.evaluations;
+    alt.gradient_fallback = alt.gradient_fallback || best.gradient_fallback;
+    best = alt;
+    swapped = true;
+  }
+  return swapped;
 }
 
 SamplerConfig proposal_from_optimum(LogTarget& target, const OptimiserResult& best,

@@ -93,12 +93,24 @@ struct PreOptimum {
 PreOptimum pre_optimise(FitLayout& layout, const StartPoint& start, const MeasureConfig& config,
                         unsigned long seed);
 
-/// Part of stage 2 (single objects, n_b = 1 bulge, config.resolve_bulge_mode): a pure bulge of
-/// size r_e looks nearly like a pure disc of r_e × (r_h/r_e)/a_b. When `best` is
+/// Part of stage 2 (n_b = 1 bulge, config.resolve_bulge_mode; groups go to
+/// swap_member_bulge_modes): a pure bulge of size r_e looks nearly like a pure disc of
+/// r_e × (r_h/r_e)/a_b. When `best` is
 /// bulge-dominated, optimise from that disc too and keep it unless the data clearly (by more
 /// than 1 in ln L) prefer the bulge. Returns true and replaces `best` when it swapped.
 bool swap_bulge_mode(FitLayout& layout, const ParameterBox& box, const OptimiserConfig& optimiser,
                      const MeasureConfig& config, unsigned long seed, OptimiserResult& best);
+
+/// The group version of swap_bulge_mode (fluxes sampled): each member whose fitted bulge
+/// flux exceeds its disc flux is mirrored to the disc of the same light (r_e scaled, fluxes
+/// exchanged) and the whole group optimised again from there; kept unless the data prefer
+/// the bulge by more than 1 in ln L. A group fit has no flux marginalisation to fall back
+/// on, so a member left in the bulge mode also distorts its neighbours: a bright member
+/// fitted as a compact bulge leaves its wings to a faint neighbour. Members are visited in
+/// order; optimiser seeds seed + k. Returns true when any member was swapped.
+bool swap_member_bulge_modes(FitLayout& layout, const ParameterBox& box,
+                             const OptimiserConfig& optimiser, unsigned long seed,
+                             OptimiserResult& best);
 
 /// Outcome of the sampling stage.
 struct Sampling {

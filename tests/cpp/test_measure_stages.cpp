@@ -208,14 +208,61 @@ TEST(MeasureStages, BulgeSwapReplacesABulgeDominatedOptimumByTheDisc) {
   likelihood->marginal(d::shape_at(best.x.data()), ws, &s);
   EXPECT_GE(s.flux[0], s.flux[1]);
 
-  // Groups sample their fluxes: the swap does not apply.
-  auto two = simulate(pair(), 7);
-  lensmc::LikelihoodWorkspace ws2(*two);
-  d::FitLayout joint(*two, ws2);
-  lensmc::OptimiserResult group;
-  group.x = d::start_point(joint, config).x;
-  group.ok = true;
-  EXPECT_FALSE(d::swap_bulge_mode(joint, start.box, config.optimiser, config, 9, group));
+}
+
+TEST(MeasureStages, BulgeSwapOfAGroupMemberFreesItsNeighbour) {
+  // A joint fit has no flux marginalisation: a member left in the bulge mimic of its disc
+  // (found on simulated pairs: a bright compact disc fitted as a large bulge, its
+  // neighbour then absorbing the wings) must be swapped member by member.
+  const lensmc::ProfileConfig& profile = bank()->config();
+  const double ratio = profile.bulge_size_ratio / profile.bulge_sersic_b();
+  const Galaxy a{{0.1, 0.15, 0.3, 0.0, 0.0}, 1200.0, 100.0, {11.0, 16.0}};
+  const Galaxy b{{0.25, 0.05, 0.15, 0.0, 0.0}, 1000.0, 0.0, {21.0, 16.5}};
+  auto two = simulate({a, b}, 7);
+  lensmc::LikelihoodWorkspace ws(*two);
+  d::FitLayout joint(*two, ws);
+  MeasureConfig config;
+  const d::StartPoint start = d::start_point(joint, config);
+  auto at = [&](const Galaxy& g, double re, double disc, double bulge, VectorXd& x, int k) {
+    const int o = k * joint.stride();
+    x[o + param::e1] = g.params.e1;
+    x[o + param::e2] = g.params.e2;
+    x[o + param::re] = re;
+    x[o + param::du] = x[o + param::dv] = 0.0;
+    x[o + param::flux_disc] = disc;
+    x[o + param::flux_bulge] = bulge;
+  };
+  const double flux_min = two->prior().flux_min;
+  lensmc::OptimiserResult truth;
+  truth.x = VectorXd(14);
+  at(a, 0.3, 1200.0, 100.0, truth.x, 0);
+  at(b, 0.15, 1000.0, std::max(flux_min, 0.0), truth.x, 1);
+  truth.value = joint.target().log_likelihood(truth.x.data());
+  truth.ok = true;
+  lensmc::OptimiserResult bulge = truth;
+  at(b, 0.15 / ratio, std::max(flux_min, 0.0), 1000.0, bulge.x, 1);
+  ASSERT_LE(bulge.x[7 + param::re], two->prior().re_max);
+  bulge.value = joint.target().log_likelihood(bulge.x.data());
+  ASSERT_TRUE(std::isfinite(bulge.value));
+
+  // Disc-dominated members are left alone, and so is everything when the check is off.
+  lensmc::OptimiserResult kept = truth;
+  EXPECT_FALSE(d::swap_bulge_mode(joint, start.box, config.optimiser, config, 9, kept));
+  EXPECT_EQ(kept.x, truth.x);
+  config.resolve_bulge_mode = false;
+  kept = bulge;
+  EXPECT_FALSE(d::swap_bulge_mode(joint, start.box, config.optimiser, config, 9, kept));
+  EXPECT_EQ(kept.x, bulge.x);
+
+  config.resolve_bulge_mode = true;
+  lensmc::OptimiserResult best = bulge;
+  ASSERT_TRUE(d::swap_bulge_mode(joint, start.box, config.optimiser, config, 9, best));
+  EXPECT_NEAR(best.x[7 + param::re], 0.15, 0.03);
+  EXPECT_NEAR(best.x[7 + param::e1], 0.25, 0.1);
+  EXPECT_GE(best.x[7 + param::flux_disc], best.x[7 + param::flux_bulge]);
+  EXPECT_NEAR(best.x[param::re], 0.3, 0.1);  // the neighbour stays where it was
+  EXPECT_GE(best.value, bulge.value - 1.0);
+  EXPECT_GT(best.evaluations, bulge.evaluations);
 }
 
 TEST(MeasureStages, SamplingFromTheOptimum) {
