@@ -279,11 +279,15 @@ def statistics(per_route, klass, rng):
             p = float(off.mean()) if n else float("nan")
             # Bootstrap over all objects (so the classes' draws are correlated as in the
             # ratio), then the class's own rms in each resampling.
-            values = []
+            values, weighted_values = [], []
+            use = sel & (weight > 0)
             for idx in draws:
                 s = idx[sel[idx]]
                 values.append(rms(de1[s], de2[s]))
+                s = idx[use[idx]]
+                weighted_values.append(rms(de1[s], de2[s]))
             boot[name] = np.asarray(values)
+            boot["weighted " + name] = np.asarray(weighted_values)
             stats[name] = {
                 "n": n, "rms": rms(d1, d2), "rms_err": float(np.nanstd(boot[name])),
                 "off_fraction": p, "off_count": int(off.sum()),
@@ -293,10 +297,18 @@ def statistics(per_route, klass, rng):
                 "galaxies_without_estimate": int(np.count_nonzero(galaxy & ~ok
                                                                   & (klass == c))),
             }
+        for name in CLASSES:
+            use = ok & (klass == CLASSES.index(name)) & (weight > 0)
+            stats[name]["weighted_rms"] = rms(de1[use], de2[use])
+            stats[name]["weighted_rms_err"] = float(np.nanstd(boot["weighted " + name]))
         for name in CLASSES[1:]:
             ratio = boot[name] / boot["isolated"]
             stats[name]["ratio"] = stats[name]["rms"] / stats["isolated"]["rms"]
             stats[name]["ratio_err"] = float(np.nanstd(ratio))
+            ratio = boot["weighted " + name] / boot["weighted isolated"]
+            stats[name]["weighted_ratio"] = (stats[name]["weighted_rms"]
+                                             / stats["isolated"]["weighted_rms"])
+            stats[name]["weighted_ratio_err"] = float(np.nanstd(ratio))
         all_ok = ok
         off_all = np.hypot(de1[all_ok], de2[all_ok]) > OFF_LIMIT
         n_all = int(all_ok.sum())
@@ -332,6 +344,18 @@ def markdown(summary):
                          f"({s['off_count']}) | {s['expected_off_count']:.1f} | "
                          f"{s['weighted_off_count']} of {s['weighted_n']} "
                          f"({s['weighted_expected_off_count']:.1f}) | {s.get('flagged', '')} |")
+    lines.append("")
+    lines.append("Rows with SHEAR_WEIGHT > 0 only (what a weighted shear estimate uses):")
+    lines.append("")
+    lines.append("| route | class | N | rms(e - e_true) | ratio to isolated |")
+    lines.append("|---|---|---|---|---|")
+    for route, stats in summary["statistics"].items():
+        for name in CLASSES:
+            s = stats[name]
+            ratio = (f"{s['weighted_ratio']:.2f} ± {s['weighted_ratio_err']:.2f}"
+                     if "weighted_ratio" in s else "")
+            lines.append(f"| {route} | {name} | {s['weighted_n']} | {s['weighted_rms']:.4f} ± "
+                         f"{s['weighted_rms_err']:.4f} | {ratio} |")
     lines.append("")
     lines.append("| route | objects | CPU s/object | wall s/object | load before -> after |")
     lines.append("|---|---|---|---|---|")

@@ -55,7 +55,7 @@ struct MeasureConfig {
   /// χ² with about as many degrees of freedom as parameters (SNR ≲ 4); 5 keeps them out.
   double min_snr = 5.0;
   /// Look for the bulge-only mode that mimics a disc 11x smaller and prefer the disc (single
-  /// objects with the default n_b = 1 bulge).
+  /// objects and each member of a group, with the default n_b = 1 bulge).
   bool resolve_bulge_mode = true;
   /// Keep the MCMC chain in the result.
   bool keep_chain = false;
@@ -94,7 +94,8 @@ struct MeasureConfig {
           "of the model and of the background are both above this, or both below 1/this.");
     visit("min_snr", &C::min_snr, "LOW_SNR (weight 0) below this model SNR.");
     visit("resolve_bulge_mode", &C::resolve_bulge_mode, "Look for the bulge-only mode that "
-          "mimics a smaller disc and prefer the disc (single objects, n_b = 1 bulge).");
+          "mimics a smaller disc and prefer the disc (single objects and group members, n_b = 1 "
+          "bulge).");
     visit("keep_chain", &C::keep_chain, "Keep the MCMC chain in the result.");
     visit("seed", &C::seed, "Run seed; each group's random stream comes from (seed, first "
           "object id).");
