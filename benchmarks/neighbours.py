@@ -5,6 +5,13 @@ Run with the repository's ``.venv`` interpreter::
     .venv/bin/python benchmarks/neighbours.py --quick            # ~1 min: one small field
     .venv/bin/python benchmarks/neighbours.py                    # 3 fields (see --fields)
     .venv/bin/python benchmarks/neighbours.py --routes fof1,footprint --mcmc
+    .venv/bin/python benchmarks/neighbours.py --galaxies 200 --fields 5 --exposures 4 \
+        --routes fof1 --keep build/nb/sims --objects build/nb/fof1.fits
+
+``--keep DIR`` keeps each field's simulation in DIR/field<N> and measures a field kept
+there again without simulating it (the same pixels for a before/after comparison);
+``--objects FILE`` writes every detection's row with its matched truth (TRUE_*), class and
+nearest-detection distance, to look at the outliers one by one.
 
 A benchmark, not a test (issue "Every catalogue row honest", deliverable 4). Targets:
 rms(e - e_true) of singletons with a neighbour within 3" at most 1.3x that of isolated
@@ -44,7 +51,9 @@ compared on the same objects.
 Reported per route and class: N, rms(e - e_true) over both components (sqrt of the mean
 of (de1^2 + de2^2)/2) with its bootstrap error (400 resamplings of the objects), its ratio
 to the isolated class (error from the same bootstrap), the fraction with |e - e_true| > 0.3
-(complex modulus) with its binomial error, flagged rows, and the cost: CPU seconds
+(complex modulus) with its binomial error, the count of such outliers expected from the
+rows' own E_VAR, the same among the rows with SHEAR_WEIGHT > 0 (and the rms and ratios of
+those rows in a second table), flagged rows, and the cost: CPU seconds
 (``process_time``) per measured object of the whole ``measure_catalogue`` call and its
 wall time, with the machine's load average before and after. Markdown on stdout; the
 summary JSON to ``build/bench-neighbours/neighbours_<...>.json``.
