@@ -42,13 +42,17 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # BLAS threads only fight on
 import numpy as np  # noqa: E402
 
 from lensmc import MeasureConfig  # noqa: E402
-from lensmc.calibration import bias_split, field_psf_leakage  # noqa: E402
+from lensmc.calibration import field_psf_leakage, object_psf_leakage  # noqa: E402
 from lensmc.calibration.psf_fits import (detect_stars, fit_piff, fit_psfex,  # noqa: E402
                                          psf_residuals)
 from lensmc.pipeline import load_exposure, load_psf, measure_catalogue  # noqa: E402
 from lensmc.pipeline.psf_models import load_psf_model  # noqa: E402
 from lensmc.plots import plot_psf_leakage_field  # noqa: E402
 from lensmc.simulation import SimulationConfig, simulate_field  # noqa: E402
+
+
+#: Sets more than CLIP robust standard deviations off the fit are left out (and counted).
+CLIP = 5.0
 
 
 def config_for(args) -> SimulationConfig:
@@ -66,6 +70,8 @@ def config_for(args) -> SimulationConfig:
     config.shear.magnitude = 0.04  # the leverage of m; far below where the response bends
     psf = config.psf
     psf.field_variation = "optical"
+    a6, a5, a2 = psf.astigmatism
+    psf.astigmatism = (a6, a5, a2 * args.astigmatism_scale)  # the lever arm of α
     psf.e1 = psf.e2 = 0.0  # the optics alone make the PSF's ellipticity
     psf.exposure_jitter = 0.01
     psf.n_wavelengths = args.wavelengths
@@ -117,32 +123,76 @@ def measure(sim, psf_of, measure_config, workers):
             rows.append(table)
     from astropy.table import vstack
 
-    out = vstack(rows)
+    out = vstack(rows, metadata_conflicts="silent")
     index = {int(i): k for k, i in enumerate(out["OBJECT_ID"])}
     galaxies = truth[~truth["IS_STAR"]]
     order = np.array([index[int(i)] for i in galaxies["OBJECT_ID"]])
     return out[order], galaxies
 
 
-def analyse(cat, galaxies, shape, reference=None):
+def analyse(cat, galaxies, shape, reference=None, clip=CLIP):
+    """α, m and c of one catalogue: the per-galaxy regression with the clones averaged
+    (the estimator), the same without clipping, and the cells (for the figure)."""
     e = np.stack([cat["G1"], cat["G2"]], axis=1).astype(np.float64)
     e_true = np.stack([galaxies["E1_SHEARED"], galaxies["E2_SHEARED"]], axis=1)
     if reference is not None:  # the PSF-model part: the same fits on ε̂ - ε̂_truth
         e_true = np.stack([reference["G1"], reference["G2"]], axis=1).astype(np.float64)
     ok = np.all(np.isfinite(e), axis=1) & np.all(np.isfinite(e_true), axis=1) \
         & (np.asarray(cat["FIT_FLAGS"]) & 0xFFFF0000 == 0)
+    if reference is not None:
+        ok &= np.asarray(reference["FIT_FLAGS"]) & 0xFFFF0000 == 0
     w = ok.astype(np.float64)
     e, e_true = np.where(ok[:, None], e, 0.0), np.where(ok[:, None], e_true, 0.0)
     g = np.stack([galaxies["G1"], galaxies["G2"]], axis=1)
     e_psf = np.stack([galaxies["PSF_E1"], galaxies["PSF_E2"]], axis=1)
     x = np.asarray(galaxies["X"][:, 0])
     y = np.asarray(galaxies["Y"][:, 0])
-    leak, cells = field_psf_leakage(e, e_true, e_psf, w, x, y, shape, cells=4)
-    # With a reference, ε̂_model - ε̂_truth on g: the model's own multiplicative part.
-    m = bias_split(e, e_true, g, w).measurement
-    return {"alpha1": leak.alpha1, "alpha1_err": leak.alpha1_err, "alpha2": leak.alpha2,
-            "alpha2_err": leak.alpha2_err, "m1": m.m1, "m1_err": m.m1_err, "m2": m.m2,
-            "m2_err": m.m2_err, "c1": m.c1, "c2": m.c2, "n": int(ok.sum())}, cells
+    # A galaxy's clones share PATCH_ID and SOURCE_ID.
+    groups = np.asarray(galaxies["PATCH_ID"], dtype=np.int64) * 1_000_000 \
+        + np.asarray(galaxies["SOURCE_ID"], dtype=np.int64)
+    leak = object_psf_leakage(e, e_true, e_psf, w, groups, g, bootstrap=1000, seed=1,
+                              clip=clip)
+    plain = object_psf_leakage(e, e_true, e_psf, w, groups, g, bootstrap=0)
+    cell_leak, cells = field_psf_leakage(e, e_true, e_psf, w, x, y, shape, cells=4)
+    residual = (e - e_true)[ok]
+    out = {name: getattr(leak, name) for name in (
+        "alpha1", "alpha1_err", "alpha1_err_bootstrap", "alpha2", "alpha2_err",
+        "alpha2_err_bootstrap", "m1", "m1_err", "m2", "m2_err", "c1", "c1_err", "c2", "c2_err",
+        "scatter1", "scatter2", "lever1", "lever2", "n_sets", "n_clipped")}
+    out.update({"n": int(ok.sum()),
+                "unclipped": {"alpha1": plain.alpha1, "alpha1_err": plain.alpha1_err,
+                              "alpha2": plain.alpha2, "alpha2_err": plain.alpha2_err,
+                              "m1": plain.m1, "m1_err": plain.m1_err, "m2": plain.m2,
+                              "m2_err": plain.m2_err, "scatter1": plain.scatter1,
+                              "scatter2": plain.scatter2, "n_sets": plain.n_sets},
+                "cells": {"alpha1": cell_leak.alpha1, "alpha1_err": cell_leak.alpha1_err,
+                          "alpha2": cell_leak.alpha2, "alpha2_err": cell_leak.alpha2_err},
+                "residual_rms_per_object": [float(v) for v in residual.std(axis=0)],
+                "residual_robust_per_object": [float(v) for v in _robust(residual)]})
+    return out, cells
+
+
+def _robust(values):
+    """1.4826 x the median absolute deviation, per column."""
+    return 1.4826 * np.median(np.abs(values - np.median(values, axis=0)), axis=0)
+
+
+def reanalyse(output: Path, methods) -> None:
+    """The analysis of the catalogues a previous run wrote into `output`."""
+    from astropy.table import Table
+
+    galaxies = Table.read(output / "galaxies.fits")
+    shape = load_exposure(output / "sim" / "patch000_clone0_exp0.fits").image.shape
+    catalogues = {m: Table.read(output / f"catalogue_{m}.fits") for m in methods
+                  if (output / f"catalogue_{m}.fits").is_file()}
+    results = {m: analyse(c, galaxies, shape)[0] for m, c in catalogues.items()}
+    for m in ("psfex", "piff"):
+        if m in catalogues and "truth" in catalogues:
+            results[f"{m}-truth"] = analyse(catalogues[m], galaxies, shape,
+                                            reference=catalogues["truth"])[0]
+    for name, values in results.items():
+        print(name, json.dumps(values), flush=True)
+    (output / "results_reanalysed.json").write_text(json.dumps(results, indent=2) + "\n")
 
 
 def main():
@@ -156,11 +206,18 @@ def main():
     parser.add_argument("--wavelengths", type=int, default=7)
     parser.add_argument("--nodes", type=int, default=5)
     parser.add_argument("--grid-spacing", type=int, default=32)
+    parser.add_argument("--astigmatism-scale", type=float, default=1.0,
+                        help="multiplies the astigmatism's field gradient (2: |ε_PSF| to 0.1)")
+    parser.add_argument("--reanalyse", action="store_true",
+                        help="re-run only the analysis on the catalogues in --output")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--methods", nargs="*", default=["truth", "psfex", "piff", "fixed"])
     args = parser.parse_args()
     output = Path(args.output)
+    if args.reanalyse:
+        reanalyse(output, args.methods)
+        return
     output.mkdir(parents=True, exist_ok=True)
     timings = {}
     start = time.perf_counter()
@@ -193,6 +250,8 @@ def main():
         catalogues[method], galaxies = measure(sim, psf_of[method], measure_config,
                                                args.workers)
         timings[f"measure_{method}"] = time.perf_counter() - start
+        catalogues[method].write(output / f"catalogue_{method}.fits", overwrite=True)
+        galaxies.write(output / "galaxies.fits", overwrite=True)
         results[method], cell_tables[method] = analyse(catalogues[method], galaxies, shape)
         print(method, json.dumps(results[method]), f"{timings[f'measure_{method}']:.0f} s",
               flush=True)

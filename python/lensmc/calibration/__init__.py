@@ -22,7 +22,7 @@ from .bias import (
     shear_bias,
     sheared_ellipticity,
 )
-from .field_leakage import field_psf_leakage
+from .field_leakage import ObjectPSFLeakage, field_psf_leakage, object_psf_leakage
 from .matching import MATCH_RADIUS, CatalogueMatch, match_catalogues
 from .metacal import MetacalShear, metacal_shear, selection_response
 from .selection import (
@@ -41,6 +41,7 @@ __all__ = [
     "CatalogueMatch",
     "LinearFit",
     "MetacalShear",
+    "ObjectPSFLeakage",
     "PSFLeakage",
     "ROCCurve",
     "ShearBias",
@@ -51,6 +52,7 @@ __all__ = [
     "fit_line",
     "match_catalogues",
     "metacal_shear",
+    "object_psf_leakage",
     "psf_leakage",
     "roc_curve",
     "selection_response",
