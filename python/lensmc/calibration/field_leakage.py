@@ -295,7 +295,7 @@ def object_psf_leakage(e: npt.ArrayLike, e_true: npt.ArrayLike, e_psf: npt.Array
                 raise InvalidArgumentError(f"{name}: no spread in component {i + 1} across "
                                            f"the sets")
 
-    def fit_both(rows: np.ndarray) -> list:
+    def fit_both(rows: np.ndarray) -> List[Tuple[np.ndarray, np.ndarray, float]]:
         try:
             return [fit(rows, i) for i in range(2)]
         except np.linalg.LinAlgError:
