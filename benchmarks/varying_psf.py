@@ -261,25 +261,31 @@ def main():
                                                     reference=catalogues["truth"])
             print(f"{method} - truth", json.dumps(results[f"{method}-truth"]), flush=True)
 
-    # PSF-model residuals at the galaxies of clone 0, in their first exposure.
+    # PSF-model residuals at the galaxies of clone 0, in their first exposure: of the
+    # finely sampled effective PSFs, and of the native-pixel point-source images that the
+    # measurement sees (the figure's maps).
     residuals = {}
     first = galaxies[galaxies["CLONE_ID"] == 0]
     for method in fitted:
-        de1, de2, ds, xs, ys = [], [], [], [], []
-        for patch in range(args.patches):
-            rows = first[first["PATCH_ID"] == patch]
-            f = next(f for f in sim.exposures if f.patch == patch and f.clone == 0
-                     and f.exposure == 0)
-            model = psf_of[method](f)
-            x, y = np.asarray(rows["X"][:, 0]), np.asarray(rows["Y"][:, 0])
-            a, b, c = psf_residuals(model, truth_of(f), x, y)
-            for store, values in ((de1, a), (de2, b), (ds, c), (xs, x), (ys, y)):
-                store.extend(float(v) for v in values)
-        residuals[method] = {"x": xs, "y": ys, "de1": de1, "de2": de2, "dsize": ds}
-        summary = {k: [float(np.mean(residuals[method][k])), float(np.std(residuals[method][k]))]
-                   for k in ("de1", "de2", "dsize")}
-        results[f"{method}_residuals"] = summary
-        print(method, "residuals mean, rms", json.dumps(summary), flush=True)
+        for native in (False, True):
+            de1, de2, ds, xs, ys = [], [], [], [], []
+            for patch in range(args.patches):
+                rows = first[first["PATCH_ID"] == patch]
+                f = next(f for f in sim.exposures if f.patch == patch and f.clone == 0
+                         and f.exposure == 0)
+                model = psf_of[method](f)
+                x, y = np.asarray(rows["X"][:, 0]), np.asarray(rows["Y"][:, 0])
+                a, b, c = psf_residuals(model, truth_of(f), x, y, native=native)
+                for store, values in ((de1, a), (de2, b), (ds, c), (xs, x), (ys, y)):
+                    store.extend(float(v) for v in values)
+            values = {"x": xs, "y": ys, "de1": de1, "de2": de2, "dsize": ds}
+            summary = {k: [float(np.mean(values[k])), float(np.std(values[k]))]
+                       for k in ("de1", "de2", "dsize")}
+            key = f"{method}_residuals" + ("_native" if native else "")
+            results[key] = summary
+            if native:
+                residuals[method] = values
+            print(key, "mean, rms", json.dumps(summary), flush=True)
     per_object = {m: timings[f"measure_{m}"] / results[m]["n"] for m in args.methods}
     results["seconds_per_object"] = per_object
     results["timings"] = timings

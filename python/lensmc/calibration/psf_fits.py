@@ -16,7 +16,8 @@ Both write the survey's own file formats, which the measurement reads with
 :func:`~lensmc.pipeline.psf_models.load_psf_model`. :func:`psf_residuals` compares a model
 with the truth at given positions in size and ellipticity (adaptive moments of the
 oversampled images; a model without the pixel is compared after convolving it with the
-pixel, as the effective PSF).
+pixel, as the effective PSF), or, with ``native=True``, of the native-pixel images of a
+point source that a measurement sees.
 """
 
 from __future__ import annotations
@@ -200,33 +201,91 @@ def fit_piff(image: FilePath, star_x: npt.ArrayLike, star_y: npt.ArrayLike, fold
     return output
 
 
+def _effective(psf: Any, x: float, y: float) -> FloatArray:
+    """The model's oversampled image at (x, y) convolved with the native pixel when its
+    images exclude it (``pixel_response`` True): the effective PSF, sampled finely."""
+    image: FloatArray = np.asarray(psf.at(x, y), dtype=np.float64)
+    if getattr(psf, "pixel_response", True):
+        k = int(psf.oversampling)
+        kernel = np.ones(k) / k
+        # The native pixel is k model pixels wide; k odd keeps the image centred.
+        image = np.apply_along_axis(np.convolve, 0, image, kernel, mode="same")
+        image = np.apply_along_axis(np.convolve, 1, image, kernel, mode="same")
+    return image
+
+
+#: Gaussian weight (native pixels) of the native-pixel moments: wider than these PSFs, so
+#: that the moments converge on images a pixel or two across (adaptive ones collapse there).
+NATIVE_WEIGHT_SIGMA = 1.5
+
+
+def _weighted_moments(image: FloatArray, sigma: float) -> FloatArray:
+    """(ε1, ε2, det(Q)^(1/4)) of `image` with a round Gaussian weight of `sigma` pixels
+    centred on the image's own weighted centroid."""
+    ny, nx = image.shape
+    y, x = np.mgrid[0:ny, 0:nx].astype(np.float64)
+    cx, cy = (nx - 1) / 2.0, (ny - 1) / 2.0
+    for _ in range(20):
+        w = image * np.exp(-0.5 * ((x - cx) ** 2 + (y - cy) ** 2) / sigma ** 2)
+        cx, cy = (w * x).sum() / w.sum(), (w * y).sum() / w.sum()
+    dx, dy = x - cx, y - cy
+    w = image * np.exp(-0.5 * (dx * dx + dy * dy) / sigma ** 2)
+    s = w.sum()
+    q11, q22, q12 = (w * dx * dx).sum() / s, (w * dy * dy).sum() / s, (w * dx * dy).sum() / s
+    det = q11 * q22 - q12 * q12
+    denominator = q11 + q22 + 2.0 * np.sqrt(det)
+    return np.array([(q11 - q22) / denominator, 2.0 * q12 / denominator, det ** 0.25])
+
+
+def _native_moments(effective: FloatArray, k: int) -> FloatArray:
+    """Moments (ε1, ε2, size) of the native-pixel images of a point source, one per
+    sub-pixel phase (the k x k ways of sampling every k-th fine pixel), averaged."""
+    out = [_weighted_moments(effective[py::k, px::k], NATIVE_WEIGHT_SIGMA)
+           for py in range(k) for px in range(k)]
+    result: FloatArray = np.mean(np.array(out), axis=0)
+    return result
+
+
 def psf_residuals(model: Any, truth: Any, x: npt.ArrayLike, y: npt.ArrayLike,
-                  ) -> Tuple[FloatArray, FloatArray, FloatArray]:
+                  native: bool = False) -> Tuple[FloatArray, FloatArray, FloatArray]:
     """Model minus truth at positions (x, y): (Δe1, Δe2, Δsize/size).
 
     Both are PSF models (``.at(x, y)``, ``.oversampling``, ``.pixel_response``) of the same
-    oversampling; each is compared as the effective PSF (convolved with the native pixel
-    when its images exclude it), with the adaptive moments of
+    odd oversampling; each is compared as the effective PSF (convolved with the native
+    pixel when its images exclude it), with the adaptive moments of
     :func:`~lensmc.pipeline.psf_models.psf_moments` (size: det(Q)^(1/4)).
+
+    Parameters
+    ----------
+    model, truth : PSF models
+    x, y : array_like
+        0-based pixel positions.
+    native : bool
+        False: adaptive moments of the finely sampled effective PSFs. True: moments of
+        what a measurement sees, a point source's native-pixel image (weighted by a round
+        Gaussian of :data:`NATIVE_WEIGHT_SIGMA` pixels), averaged over the k x k sub-pixel
+        phases (k the oversampling). For an undersampled PSF the two differ: a
+        model fitted to native-pixel star images is constrained at native sampling, and
+        its fine structure between the pixels (which the fine comparison weighs) is not.
+
+    Raises
+    ------
+    InvalidArgumentError
+        When the oversamplings differ or are even.
     """
     from ..pipeline.psf_models import psf_moments
 
-    def effective(psf: Any, a: float, b: float) -> FloatArray:
-        image: FloatArray = np.asarray(psf.at(a, b), dtype=np.float64)
-        if getattr(psf, "pixel_response", True):
-            k = int(psf.oversampling)
-            kernel = np.ones(k) / k
-            # The native pixel is k model pixels wide; k odd keeps the image centred.
-            image = np.apply_along_axis(np.convolve, 0, image, kernel, mode="same")
-            image = np.apply_along_axis(np.convolve, 1, image, kernel, mode="same")
-        return image
-
     if model.oversampling != truth.oversampling or model.oversampling % 2 == 0:
         raise InvalidArgumentError("model: the same odd oversampling as the truth is needed")
+    k = int(model.oversampling)
     out = []
     for a, b in zip(np.atleast_1d(x), np.atleast_1d(y)):
-        m = psf_moments(effective(model, a, b), model.oversampling)
-        t = psf_moments(effective(truth, a, b), truth.oversampling)
+        if native:
+            m = _native_moments(_effective(model, a, b), k)
+            t = _native_moments(_effective(truth, a, b), k)
+        else:
+            m = np.array(psf_moments(_effective(model, a, b), k))
+            t = np.array(psf_moments(_effective(truth, a, b), k))
         out.append((m[0] - t[0], m[1] - t[1], m[2] / t[2] - 1.0))
     residuals = np.array(out).reshape(-1, 3)
     return residuals[:, 0], residuals[:, 1], residuals[:, 2]
