@@ -19,12 +19,18 @@ every galaxy.
 
 Measurement: MAP fits (``map_only``) of every galaxy on its clone's exposures, with the
 truth PSF grids, the PSFEx files and the PIFF files, and with the fixed PSF at the
-detector centre (what a single PSF image per exposure gives). α per component from
-:func:`lensmc.calibration.field_psf_leakage` (4 x 4 cells of the detector, ε̂ - ε_true
-against the cells' PSF ε); m from the measurement part of
-:func:`lensmc.calibration.bias_split`. The PSF-model part of each fitted model's α and m
-is the same fit applied to ε̂_model - ε̂_truth (the same objects and noise: only the PSF
-differs, so its error is much smaller than either run's).
+detector centre (what a single PSF image per exposure gives). α, m and c per component from
+:func:`lensmc.calibration.object_psf_leakage`: each galaxy's residual ε̂ - ε_true averaged
+over its 4 clones (which cancels the intrinsic shape and what is odd in it) regressed on
+that galaxy's own PSF ε and its shear jointly; errors from the regression with the measured
+scatter and from a bootstrap over galaxies; galaxies more than 5 robust standard deviations
+off the fit are left out and counted (``n_clipped``; the unclipped fit and the old
+4 x 4-cell estimator, :func:`lensmc.calibration.field_psf_leakage`, are reported too). The
+PSF-model part of each fitted model's α and m is the same fit applied to ε̂_model -
+ε̂_truth (the same objects and noise: only the PSF differs). ``--astigmatism-scale``
+multiplies the field gradient of the astigmatism (the lever arm in ε_PSF); a larger
+``--exposure-scale`` lowers the pixel noise, which sets the error of α. The catalogues are
+written, and ``--reanalyse`` repeats only the analysis.
 
 Writes ``results.json`` and the figure ``psf_leakage_field.png`` into ``--output``.
 """
