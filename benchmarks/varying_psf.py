@@ -19,7 +19,9 @@ every galaxy.
 
 Measurement: MAP fits (``map_only``) of every galaxy on its clone's exposures, with the
 truth PSF grids, the PSFEx files and the PIFF files, and with the fixed PSF at the
-detector centre (what a single PSF image per exposure gives). α, m and c per component from
+detector centre (what a single PSF image per exposure gives); ``--methods exact`` adds the
+simulator's own field PSF, a callable (no grid interpolation, no position quantum). α, m
+and c per component from
 :func:`lensmc.calibration.object_psf_leakage`: each galaxy's residual ε̂ - ε_true averaged
 over its 4 clones (which cancels the intrinsic shape and what is odd in it) regressed on
 that galaxy's own PSF ε and its shear jointly; errors from the regression with the measured
@@ -192,7 +194,7 @@ def reanalyse(output: Path, methods) -> None:
     catalogues = {m: Table.read(output / f"catalogue_{m}.fits") for m in methods
                   if (output / f"catalogue_{m}.fits").is_file()}
     results = {m: analyse(c, galaxies, shape)[0] for m, c in catalogues.items()}
-    for m in ("psfex", "piff"):
+    for m in ("psfex", "piff", "exact"):
         if m in catalogues and "truth" in catalogues:
             results[f"{m}-truth"] = analyse(catalogues[m], galaxies, shape,
                                             reference=catalogues["truth"])[0]
@@ -246,7 +248,20 @@ def main():
             truth_models[f.psf] = load_psf_model(f.psf)
         return truth_models[f.psf]
 
-    psf_of = {"truth": truth_of,
+    exact_fields = {}
+
+    def exact_of(f):
+        """The simulator's own field PSF (no grid interpolation, no position quantum)."""
+        from lensmc.pipeline import PSFInput
+        from lensmc.simulation.field import _psf_fields
+
+        if f.patch not in exact_fields:
+            exact_fields[f.patch] = _psf_fields(config, args.seed, f.patch, shape, config.psf.e1,
+                                                config.psf.e2, {})
+        return PSFInput(function=exact_fields[f.patch][f.exposure].at,
+                        oversampling=config.psf.oversampling)
+
+    psf_of = {"truth": truth_of, "exact": exact_of,
               "fixed": lambda f: load_psf(sim.psfs[f.patch]),
               "psfex": lambda f: load_psf_model(models["psfex"][(f.patch, f.exposure)]),
               "piff": lambda f: load_psf_model(models["piff"][(f.patch, f.exposure)])}
@@ -261,7 +276,7 @@ def main():
         results[method], cell_tables[method] = analyse(catalogues[method], galaxies, shape)
         print(method, json.dumps(results[method]), f"{timings[f'measure_{method}']:.0f} s",
               flush=True)
-    for method in fitted:
+    for method in fitted + (["exact"] if "exact" in catalogues else []):
         if "truth" in catalogues:
             results[f"{method}-truth"], _ = analyse(catalogues[method], galaxies, shape,
                                                     reference=catalogues["truth"])
