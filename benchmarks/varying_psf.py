@@ -255,8 +255,9 @@ def main():
         from lensmc.pipeline import PSFInput
         from lensmc.simulation.field import _psf_fields
 
-        if f.patch not in exact_fields:
-            exact_fields[f.patch] = _psf_fields(config, args.seed, f.patch, shape, config.psf.e1,
+        if f.patch not in exact_fields:  # each patch has its own detector shape
+            own = load_exposure(f.image).image.shape
+            exact_fields[f.patch] = _psf_fields(config, args.seed, f.patch, own, config.psf.e1,
                                                 config.psf.e2, {})
         return PSFInput(function=exact_fields[f.patch][f.exposure].at,
                         oversampling=config.psf.oversampling)
