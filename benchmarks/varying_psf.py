@@ -6,10 +6,12 @@ with the truth PSF and with PSFEx- and PIFF-fitted models.
 Simulation (``lensmc.simulation``, ``psf.field_variation = "optical"``): ``--patches``
 patches, each with its own shear (|g| = 0.04), of ``--galaxies`` bright galaxies
 (20 < I_E < 21.5, r_e 0.1-0.5") and ``--stars`` stars (18.5-20) on a grid, 4 rotated clones,
-``--exposures`` sub-pixel-dithered exposures of ``--exposure-scale`` x 565 s (S/N ~ 1e4:
-the pixel noise must be small for the error of α to reach 1e-4), the Euclid-like
+``--exposures`` sub-pixel-dithered exposures of ``--exposure-scale`` x 565 s (S/N ~ 6e3
+median; 2e4 with ``--exposure-scale 8000``: the pixel noise sets the error of α), the
+Euclid-like
 obscured, strutted, broadband PSF with defocus, astigmatism and coma varying across the
-detector (|ε_PSF| up to 0.05) and an independent wavefront offset per exposure.
+detector (|ε_PSF| up to 0.05, 0.1 with ``--astigmatism-scale 2``) and an independent
+wavefront offset per exposure.
 
 PSF models, per patch and exposure (the clones share the optics, so the stars of clone 0
 are fitted and the model serves every clone): Source Extractor detections matched to the
