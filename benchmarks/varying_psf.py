@@ -8,8 +8,7 @@ patches, each with its own shear (|g| = 0.04), of ``--galaxies`` bright galaxies
 (20 < I_E < 21.5, r_e 0.1-0.5") and ``--stars`` stars (18.5-20) on a grid, 4 rotated clones,
 ``--exposures`` sub-pixel-dithered exposures of ``--exposure-scale`` x 565 s (S/N ~ 6e3
 median; 2e4 with ``--exposure-scale 8000``: the pixel noise sets the error of α), the
-Euclid-like
-obscured, strutted, broadband PSF with defocus, astigmatism and coma varying across the
+Euclid-like obscured, strutted, broadband PSF with defocus, astigmatism and coma varying across the
 detector (|ε_PSF| up to 0.05, 0.1 with ``--astigmatism-scale 2``) and an independent
 wavefront offset per exposure.
 
