@@ -30,8 +30,8 @@ def clone_catalogue(alpha, m=(0.01, -0.02), c=(3e-4, -2e-4), n_galaxies=800, n_p
         # A per-galaxy model bias that is odd in the intrinsic shape (and its cross term with
         # the PSF): large per object, cancelled by the clone average.
         bias = 0.02 * e_rot + 0.5 * e_rot ** 2 * np.conj(e_psf) + 0.01 * np.conj(e_rot)
-        e = (e_true + m[0] * shear.real + 1j * m[1] * shear.imag + alpha[0] * e_psf.real + 1j * alpha[1] * e_psf.imag
-             + c[0] + 1j * c[1] + bias
+        e = (e_true + m[0] * shear.real + 1j * m[1] * shear.imag
+             + alpha[0] * e_psf.real + 1j * alpha[1] * e_psf.imag + c[0] + 1j * c[1] + bias
              + NOISE * (rng.normal(size=n_galaxies) + 1j * rng.normal(size=n_galaxies)))
         rows.append((e, e_true, e_psf, shear,
                      patch * 10000 + np.arange(n_galaxies), u, v))
