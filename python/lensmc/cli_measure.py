@@ -129,9 +129,14 @@ def add_measure_parser(subparsers):
     fit.add_argument("--star-size-cut", type=float, metavar="ARCSEC",
                      help="zero shear weight unless RE_CIRC, the shear-invariant "
                           "sqrt(ab) size, exceeds this (default 0.15)")
-    fit.add_argument("--calibrate", choices=("none", "metacal"), default="none",
+    fit.add_argument("--calibrate", choices=("none", "metacal", "self"), default="none",
                      help="metacal: also measure each object's metacalibration response "
-                          "(METACAL_* columns; about 5x the fit's cost; needs GalSim)")
+                          "(METACAL_* columns; about 5x the fit's cost; needs GalSim); "
+                          "self: remove each object's noise bias, measured on noise "
+                          "realisations of its own fitted model (SELFCAL_* columns)")
+    fit.add_argument("--selfcal-realisations", type=int, metavar="K",
+                     help="noise realisations per group for --calibrate self (default: "
+                          "PipelineConfig's, 8; each costs one MAP fit of the group)")
     out = p.add_argument_group("output and running")
     out.add_argument("--output", required=True, metavar="FILE",
                      help="catalogue: FITS binary table, or HDF5 for .h5/.hdf5")
@@ -302,6 +307,8 @@ def run_measure(args):
         if getattr(args, option) is not None:
             setattr(config, name, getattr(args, option))
     config.calibrate = None if args.calibrate == "none" else args.calibrate
+    if args.selfcal_realisations is not None:
+        config.selfcal_realisations = args.selfcal_realisations
     config.mask_footprints = args.mask_footprints
     config.background_refit = not args.no_background_refit
     config.validate()

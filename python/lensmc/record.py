@@ -19,6 +19,7 @@ from .measure import (FLAG_TABLE, FLAGS_VERSION, MEASUREMENT_RECORD, PIPELINE_FL
 
 __all__ = ["Field", "Column", "Flag", "FIELDS", "COLUMNS", "RESULT_KEYS", "FLAGS",
            "ENGINE_FLAGS", "PIPELINE_FLAGS", "ALL_FLAGS", "FLAGS_VERSION", "METACAL_COLUMNS",
+           "SELFCAL_COLUMNS",
            "PIPELINE_FLAGS_VERSION", "empty_row", "row_from_measurement"]
 
 
@@ -97,6 +98,10 @@ ALL_FLAGS: Dict[str, int] = {f.name: f.bit for f in FLAGS}
 #: The metacalibration columns (pipeline-owned; NaN unless the run calibrates with metacal).
 METACAL_COLUMNS: Tuple[str, ...] = tuple(c.name for c in COLUMNS
                                          if c.name.startswith("METACAL_"))
+#: The self-calibration columns (pipeline-owned; NaN, SELFCAL_NREAL 0, unless the run
+#: self-calibrates: :mod:`lensmc.self_calibration`).
+SELFCAL_COLUMNS: Tuple[str, ...] = tuple(c.name for c in COLUMNS
+                                         if c.name.startswith("SELFCAL_"))
 
 
 def _unfilled(column: Column):
@@ -179,6 +184,8 @@ def row_from_measurement(measurement: Mapping, *, object_id: int, group_id: int,
         "FIT_FLAGS": fit_flags,
     }
     pipeline.update({name: np.nan for name in METACAL_COLUMNS})
+    # Filled after the fit by the self-calibration, if the run asks for it.
+    pipeline.update({c.name: _unfilled(c) for c in COLUMNS if c.name in SELFCAL_COLUMNS})
     if metacal:
         unknown = set(metacal) - set(METACAL_COLUMNS)
         if unknown:

@@ -126,10 +126,10 @@ def test_flag_table_matches_the_public_dicts_and_todays_bits():
     assert record.PIPELINE_FLAGS == {"OFF_IMAGE": 1 << 16, "GROUP_TOO_LARGE": 1 << 17,
                                      "MEASUREMENT_ERROR": 1 << 18, "PARTIAL_COVERAGE": 1 << 19,
                                      "NO_FLUX": 1 << 20, "PSF_INVALID": 1 << 21,
-                                     "METACAL_FAILED": 1 << 22}
+                                     "METACAL_FAILED": 1 << 22, "SELFCAL_FAILED": 1 << 23}
     assert catalogue.PIPELINE_FLAGS == record.PIPELINE_FLAGS
     assert catalogue.ALL_FLAGS == {**lensmc.MEASUREMENT_FLAGS, **record.PIPELINE_FLAGS}
-    assert (lensmc.FLAGS_VERSION, catalogue.PIPELINE_FLAGS_VERSION) == (3, 5)
+    assert (lensmc.FLAGS_VERSION, catalogue.PIPELINE_FLAGS_VERSION) == (3, 6)
     assert "NO_COVARIANCE" in lensmc.MEASUREMENT_FLAGS
     assert all(f.description for f in record.FLAGS)
 

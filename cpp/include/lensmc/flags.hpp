@@ -43,6 +43,7 @@ enum PipelineFlag : std::uint32_t {
   kFlagNoFlux = 1u << 20,             ///< fitted flux <= 0: MAGNITUDE is NaN
   kFlagPSFInvalid = 1u << 21,         ///< the PSF model is invalid at the position: not measured
   kFlagMetacalFailed = 1u << 22,      ///< no metacal response: PSF not stably deconvolvable
+  kFlagSelfcalFailed = 1u << 23,      ///< no self-calibration: model unusable or bias unreliable
 };
 
 /// Version of the engine's flag definitions (MeasurementFlag). 2: MASKED_CORE,
@@ -50,8 +51,8 @@ enum PipelineFlag : std::uint32_t {
 inline constexpr int kFlagsVersion = 3;
 /// Version of the pipeline's flag definitions (PipelineFlag).
 /// 3: PSF_INVALID. 4: OFF_IMAGE is decided per object, not by its group's centre.
-/// 5: METACAL_FAILED.
-inline constexpr int kPipelineFlagsVersion = 5;
+/// 5: METACAL_FAILED. 6: SELFCAL_FAILED (`--calibrate self`).
+inline constexpr int kPipelineFlagsVersion = 6;
 /// The lowest bit a pipeline may use; the engine's flags are all below it.
 inline constexpr std::uint32_t kFirstPipelineFlag = 1u << 16;
 
@@ -117,6 +118,9 @@ inline constexpr FlagSpec kFlagTable[] = {
     {"METACAL_FAILED", kFlagMetacalFailed, FlagOwner::pipeline,
      "no metacal response: the PSF cannot be deconvolved stably (aliased, or not smaller "
      "than the reconvolution PSF) or a metacal fit failed; see the log"},
+    {"SELFCAL_FAILED", kFlagSelfcalFailed, FlagOwner::pipeline,
+     "no self-calibration: the fitted model is unusable (flagged fit), too few noise "
+     "realisations succeeded, or the bias error is too large for E_VAR; see the log"},
 };
 
 }  // namespace lensmc

@@ -32,12 +32,14 @@ from ..config import config_from_dict, config_to_dict
 from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
 from ..metacal.pipeline import StampSource, fill_metacal_rows
 from ..rendering import PSFConvolver, TemplateBank
+from ..self_calibration import SelfcalStamp
 from .catalogue import PIPELINE_FLAGS, empty_row
 from .inputs import ExposureInput, PSFInput
 from .local_wcs import local_jacobian
 from .psf_cache import ConvolverCache
 from .psf_models import PSFInvalidError
 from .rows import flag_rows, measured_row
+from .selfcal_rows import fill_selfcal_rows
 from .background_refit import model_background, restore_background
 from .stamp_sizing import choose_stamp, psf_radii
 from .stamps import cut_stamp, footprint_mask
@@ -357,6 +359,10 @@ def measure_group_task(context: WorkerContext, task: GroupTask) -> GroupResult:
         if context.config.calibrate == "metacal":
             fill_metacal_rows(sources, [engine_id(ids[k]) for k in kept],
                               [rows[k] for k in kept], context.bank, context.measure_config)
+        elif context.config.calibrate == "self":
+            fill_selfcal_rows([SelfcalStamp(p[0].weight, p[1], p[2], p[3]) for p in parts],
+                              engine_ids, results, [rows[k] for k in kept], context.bank,
+                              context.measure_config, context.config.selfcal_realisations)
     except Exception as error:  # one bad group must not stop the catalogue
         log.warning("group %d (objects %s) failed: %s", task.group_id, ids, error)
         flag_rows(rows, PIPELINE_FLAGS["MEASUREMENT_ERROR"] | task.flags)

@@ -29,6 +29,7 @@ from ..config import config_from_dict, config_to_dict
 from ..errors import InvalidArgumentError
 from ..measure import MeasureConfig
 from ..rendering import TemplateBank
+from ..self_calibration import DEFAULT_REALISATIONS
 from .catalogue import build_chain_table, build_table
 from .checkpoint import RunDirectory, fingerprint
 from .executor import (InProcessExecutor, LocalPoolExecutor, RunInputs, ThreadExecutor,
@@ -82,6 +83,11 @@ class PipelineConfig:
     calibrate : {None, "metacal"}
         "metacal": also measure each object's metacalibration response (the METACAL_*
         columns, :mod:`lensmc.metacal`), at about five times the cost of the fit.
+        "self": also self-calibrate each object's MAP ellipticity for noise bias from noise
+        realisations of its own fitted model (the SELFCAL_* columns,
+        :mod:`lensmc.self_calibration`), at `selfcal_realisations` extra MAP fits per group.
+    selfcal_realisations : int
+        Noise realisations per group for ``calibrate="self"`` (at least 2).
     grouping : {"fof", "footprint"}
         "fof": friend-of-friend groups at `r_friend`; "footprint": those groups merged
         further where the objects' light footprints overlap, never beyond
@@ -103,14 +109,19 @@ class PipelineConfig:
     tile_size: Optional[float] = 60.0
     background_refit: bool = True
     calibrate: Optional[str] = None
+    selfcal_realisations: int = DEFAULT_REALISATIONS
     grouping: str = "fof"
     footprint_threshold: float = 1.0
     mask_footprints: bool = False
 
     def validate(self) -> None:
         """Raise InvalidArgumentError naming the first unusable setting."""
-        if self.calibrate not in (None, "metacal"):
-            raise InvalidArgumentError("calibrate: must be None or 'metacal'")
+        if self.calibrate not in (None, "metacal", "self"):
+            raise InvalidArgumentError("calibrate: must be None, 'metacal' or 'self'")
+        if not (isinstance(self.selfcal_realisations, (int, np.integer))
+                and not isinstance(self.selfcal_realisations, bool)
+                and self.selfcal_realisations >= 2):
+            raise InvalidArgumentError("selfcal_realisations: must be an integer >= 2")
         if self.noise not in ("background", "weight"):
             raise InvalidArgumentError("noise: must be 'background' or 'weight'")
         if not (int(self.max_group_size) == self.max_group_size and self.max_group_size >= 1):
