@@ -3,7 +3,9 @@
 Run with the repository's ``.venv`` interpreter (it re-executes itself with it if needed)::
 
     nice .venv/bin/python benchmarks/self_calibration.py --quick         # 24 galaxies
-    nice .venv/bin/python benchmarks/self_calibration.py --galaxies 300  # the README's table
+    nice .venv/bin/python benchmarks/self_calibration.py --galaxies 300 --realisations 8 \
+        --gmag 0.1                                                      # the README's table
+    .venv/bin/python benchmarks/self_calibration.py --reanalyse build/bench-self-calibration/objects.json
 
 A benchmark, not a test. Target (issue "Model and noise bias", deliverable 3): on
 matched-model sets at SNR 10-30 the noise bias in m of the MAP drops by at least 3x with
@@ -28,7 +30,10 @@ Measured per object: the MAP (default MeasureConfig, ``map_only``) and
 ellipticity for smaller K is formed from the first K realisations (the streams are nested:
 realisation k is seeded from (seed, id, k) whatever K is). m is given on the galaxies whose
 four objects were all self-calibrated (the same galaxies before and after), and the
-uncalibrated m also on all galaxies.
+uncalibrated m also on all galaxies. "change" is the m of (self-calibrated - MAP) on the
+same pixels, the correction's own shear response (a much smaller error than either m).
+m_e is the ellipticity's own multiplicative bias, the slope of e - e_true on e_true
+(:func:`ellipticity_bias`).
 
 Output: markdown on stdout, progress on stderr, per-object table and summary in
 ``build/bench-self-calibration/`` (``--json FILE`` for the summary).
@@ -64,7 +69,7 @@ E_SIGMA, E_LIMIT = 0.25, 0.8
 _W = {}
 
 
-def init_worker(psf_image, seed, gmag, snr_range, realisations):
+def init_worker(psf_image, seed, gmag, snr_range, realisations, at_truth=False):
     import lensmc
     from lensmc.self_calibration import SelfcalStamp
 
@@ -74,7 +79,7 @@ def init_worker(psf_image, seed, gmag, snr_range, realisations):
     config.seed = seed
     config.map_only = True
     _W.update(lensmc=lensmc, bank=bank, convolver=convolver, config=config, seed=seed,
-              gmag=gmag, snr_range=snr_range, realisations=realisations,
+              at_truth=at_truth, gmag=gmag, snr_range=snr_range, realisations=realisations,
               SelfcalStamp=SelfcalStamp,
               renderer=lensmc.GalaxyRenderer(bank, convolver, jacobian=JACOBIAN))
 
@@ -120,14 +125,21 @@ def measure_galaxy(k):
         exposure = lensmc.Exposure(data, weight, w["convolver"], JACOBIAN, [position])
         (r,) = lensmc.measure_group([exposure], [k], w["bank"], w["config"])
         t1 = time.perf_counter()
-        (s,) = self_calibrate([stamp], [k], [r], w["bank"], w["config"], w["realisations"],
-                              noise_seed=k)
+        model = r
+        if w["at_truth"]:  # a diagnostic: the bias of the truth itself, E[e_MAP] - e_true
+            size = float(sheared_size(re, e_c, e_true))
+            model = dict(r, flags=0, map=[e_true.real, e_true.imag, size, 0.0, 0.0,
+                                          (1.0 - bt) * flux, bt * flux])
+        (s,) = self_calibrate([stamp], [k], [model], w["bank"], w["config"],
+                              w["realisations"], noise_seed=k)
         t2 = time.perf_counter()
         samples = np.full((w["realisations"], 2), np.nan)
         samples[:len(s.samples)] = s.samples
         rows.append({"galaxy": k, "object": j, "g1": g.real, "g2": g.imag,
                      "e1_true": e_true.real, "e2_true": e_true.imag, "re": re, "bt": bt,
-                     "snr": snr, "map_e1": float(r["map"][0]), "map_e2": float(r["map"][1]),
+                     "snr": snr, "map_e1": float(model["map"][0]),
+                     "map_e2": float(model["map"][1]),
+                     "fit_e1": float(r["map"][0]), "fit_e2": float(r["map"][1]),
                      "flags": int(r["flags"]), "e_var": float(r["e_var"]),
                      "ok": bool(s.ok), "reason": s.reason, "nreal": int(s.realisations),
                      "error": float(s.error), "samples": samples.tolist(),
@@ -156,6 +168,26 @@ def galaxies_all(t, key):
     return np.asarray(t[key], dtype=bool).reshape(n, 4).all(axis=1)
 
 
+def ellipticity_bias(t, key, select):
+    """m_e, the slope of e - e_true on e_true over the objects of the selected galaxies
+    (both components), with its error from the galaxies' scatter: how far the estimate
+    shrinks (m_e < 0) or stretches each object's ellipticity. Far better measured than
+    the shear's m (the lever arm is the intrinsic ellipticity, not g), and not the same
+    quantity: m is the ensemble's response to a shear."""
+    n = t["galaxy"].max() + 1
+    num = np.zeros(n)
+    den = np.zeros(n)
+    for comp in ("e1", "e2"):
+        truth = t[f"{comp}_true"].reshape(n, 4)
+        err = t[f"{key}_{comp}"].reshape(n, 4) - truth
+        num += np.sum(err * truth, axis=1)
+        den += np.sum(truth * truth, axis=1)
+    num, den = num[select], den[select]
+    slope = float(np.sum(num) / np.sum(den))
+    return {"m": slope, "m_err": float(math.sqrt(np.sum((num - slope * den) ** 2))
+                                       / np.sum(den))}
+
+
 def analyse(t, ks, snr_bins):
     out = {"all": {"map": twin_bias(t, "map")}}
     n = t["galaxy"].max() + 1
@@ -165,11 +197,16 @@ def analyse(t, ks, snr_bins):
         entry = {"failed_objects": float(np.mean(~t[f"ok{K}"])),
                  "map": twin_bias(t, "map", sel), "self": twin_bias(t, f"self{K}", sel),
                  # m of the difference: same pixels, so its error is much smaller
-                 "change": twin_bias(t, f"self{K}", sel, reference="map")}
+                 "change": twin_bias(t, f"self{K}", sel, reference="map"),
+                 "m_e_map": ellipticity_bias(t, "map", sel),
+                 "m_e_self": ellipticity_bias(t, f"self{K}", sel)}
         for lo, hi in zip(snr_bins[:-1], snr_bins[1:]):
             band = sel & (snr >= lo) & (snr < hi)
             entry[f"snr_{lo:g}_{hi:g}"] = {"map": twin_bias(t, "map", band),
-                                           "self": twin_bias(t, f"self{K}", band)}
+                                           "self": twin_bias(t, f"self{K}", band),
+                                           "m_e_map": ellipticity_bias(t, "map", band),
+                                           "m_e_self": ellipticity_bias(t, f"self{K}",
+                                                                        band)}
         out[f"K{K}"] = entry
     out["t_fit_ms"] = 1e3 * float(np.mean(t["t_fit"]))
     out["t_selfcal_ms"] = 1e3 * float(np.mean(t["t_selfcal"]))
@@ -188,17 +225,19 @@ def markdown(summary, args, ks, snr_bins, wall):
              f"wall {wall:.0f} s, load {os.getloadavg()[0]:.1f}", "",
              f"MAP on all galaxies: m = {fmt(summary['all']['map'])} (x1e-3)", "",
              "| K | failed objects | m MAP (1e-3) | m self-cal (1e-3) | change (1e-3) | "
-             "ratio |", "|---|---|---|---|---|---|"]
+             "m_e MAP (1e-3) | m_e self-cal (1e-3) |", "|---|---|---|---|---|---|---|"]
     for K in ks:
         e = summary[f"K{K}"]
-        ratio = abs(e["map"]["m"]) / max(abs(e["self"]["m"]), 1e-12)
         lines.append(f"| {K} | {100 * e['failed_objects']:.1f}% | {fmt(e['map'])} | "
-                     f"{fmt(e['self'])} | {fmt(e['change'])} | {ratio:.1f} |")
-    lines += ["", "By SNR (K = %d):" % ks[-1], "", "| SNR | m MAP (1e-3) | m self-cal (1e-3) |",
-              "|---|---|---|"]
+                     f"{fmt(e['self'])} | {fmt(e['change'])} | {fmt(e['m_e_map'])} | "
+                     f"{fmt(e['m_e_self'])} |")
+    lines += ["", "By SNR (K = %d):" % ks[-1], "",
+              "| SNR | m MAP (1e-3) | m self-cal (1e-3) | m_e MAP (1e-3) | m_e self-cal (1e-3) |",
+              "|---|---|---|---|---|"]
     for lo, hi in zip(snr_bins[:-1], snr_bins[1:]):
         e = summary[f"K{ks[-1]}"][f"snr_{lo:g}_{hi:g}"]
-        lines.append(f"| {lo:g}-{hi:g} | {fmt(e['map'])} | {fmt(e['self'])} |")
+        lines.append(f"| {lo:g}-{hi:g} | {fmt(e['map'])} | {fmt(e['self'])} | "
+                     f"{fmt(e['m_e_map'])} | {fmt(e['m_e_self'])} |")
     lines += ["", f"Cost per object: MAP fit {summary['t_fit_ms']:.1f} ms, self-calibration "
               f"with K = {args.realisations}: {summary['t_selfcal_ms']:.1f} ms "
               f"({summary['t_selfcal_ms'] / summary['t_fit_ms']:.1f}x the fit); spread of "
@@ -216,6 +255,11 @@ def main():
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--json", type=Path)
+    p.add_argument("--at-truth", action="store_true",
+                   help="diagnostic: self-calibrate the true model instead of the fit, so "
+                        "that 'change' is minus the expected noise bias of the truth")
+    p.add_argument("--reanalyse", type=Path, metavar="OBJECTS_JSON",
+                   help="analyse a previous run's objects.json instead of measuring")
     args = p.parse_args()
     if args.quick:
         args.galaxies, args.realisations = 24, 8
@@ -224,8 +268,16 @@ def main():
         ks.append(args.realisations)
     lo, hi = args.snr
     snr_bins = (lo, math.sqrt(lo * hi), hi)
+    if args.reanalyse:
+        rows = json.loads(args.reanalyse.read_text())
+        args.galaxies = len(rows) // 4
+        args.realisations = len(rows[0]["samples"])
+        ks = [k for k in ks if k <= args.realisations]
+        summary = analyse(table(rows, ks), ks, snr_bins)
+        print(markdown(summary, args, ks, snr_bins, math.nan))
+        return
     psf = make_psf().image
-    init = (psf, args.seed, args.gmag, tuple(args.snr), args.realisations)
+    init = (psf, args.seed, args.gmag, tuple(args.snr), args.realisations, args.at_truth)
     t0 = time.perf_counter()
     rows = []
     if args.workers > 1:

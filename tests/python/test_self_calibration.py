@@ -105,6 +105,7 @@ def _selfcal(field, bank, workers=1, threads=1, realisations=4):
     pipeline = PipelineConfig()
     pipeline.calibrate = "self"
     pipeline.selfcal_realisations = realisations
+    pipeline.tile_size = 4.0  # several tiles, so that two workers share the groups
     return measure(field, bank, pipeline=pipeline, workers=workers, threads=threads)
 
 
