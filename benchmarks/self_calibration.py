@@ -258,8 +258,13 @@ def main():
     p.add_argument("--at-truth", action="store_true",
                    help="diagnostic: self-calibrate the true model instead of the fit, so "
                         "that 'change' is minus the expected noise bias of the truth")
-    p.add_argument("--reanalyse", type=Path, metavar="OBJECTS_JSON",
-                   help="analyse a previous run's objects.json instead of measuring")
+    p.add_argument("--reanalyse", type=Path, nargs="+", metavar="OBJECTS_JSON",
+                   help="analyse previous runs' objects.json (several: their galaxies "
+                        "together) instead of measuring")
+    p.add_argument("--objects", type=Path, help="per-object table (default "
+                   "build/bench-self-calibration/objects.json)")
+    p.add_argument("--first", type=int, default=0,
+                   help="index of the first galaxy (to extend an earlier run)")
     args = p.parse_args()
     if args.quick:
         args.galaxies, args.realisations = 24, 8
@@ -269,7 +274,11 @@ def main():
     lo, hi = args.snr
     snr_bins = (lo, math.sqrt(lo * hi), hi)
     if args.reanalyse:
-        rows = json.loads(args.reanalyse.read_text())
+        rows = sorted((r for f in args.reanalyse for r in json.loads(f.read_text())),
+                      key=lambda r: (r["galaxy"], r["object"]))
+        index = {g: i for i, g in enumerate(sorted({r["galaxy"] for r in rows}))}
+        for r in rows:  # consecutive galaxies for the analysis
+            r["galaxy"] = index[r["galaxy"]]
         args.galaxies = len(rows) // 4
         args.realisations = len(rows[0]["samples"])
         ks = [k for k in ks if k <= args.realisations]
@@ -282,10 +291,11 @@ def main():
     rows = []
     if args.workers > 1:
         pool = multiprocessing.get_context("spawn").Pool(args.workers, init_worker, init)
-        results = pool.imap(measure_galaxy, range(args.galaxies), chunksize=2)
+        results = pool.imap(measure_galaxy, range(args.first, args.first + args.galaxies),
+                            chunksize=2)
     else:
         init_worker(*init)
-        results = map(measure_galaxy, range(args.galaxies))
+        results = map(measure_galaxy, range(args.first, args.first + args.galaxies))
     for k, r in enumerate(results):
         rows.extend(r)
         if (k + 1) % 10 == 0:
@@ -296,9 +306,10 @@ def main():
     wall = time.perf_counter() - t0
     summary = analyse(table(rows, ks), ks, snr_bins)
     BUILD.mkdir(parents=True, exist_ok=True)
-    (BUILD / "objects.json").write_text(json.dumps(rows))
+    (args.objects or BUILD / "objects.json").write_text(json.dumps(rows))
     text = json.dumps({"args": {k: (list(v) if isinstance(v, tuple) else v)
-                                for k, v in vars(args).items() if k != "json"},
+                                for k, v in vars(args).items()
+                                if k not in ("json", "objects", "reanalyse")},
                        "summary": summary, "wall_s": wall}, indent=1, default=str)
     (BUILD / "summary.json").write_text(text)
     if args.json:

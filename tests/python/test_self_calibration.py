@@ -167,3 +167,33 @@ def test_config_and_cli_reject_bad_settings():
     config.calibrate = "other"
     with pytest.raises(lensmc.InvalidArgumentError, match="calibrate"):
         config.validate()
+
+
+def test_cli_calibrate_self_reaches_the_run_and_writes_the_columns(field, tmp_path,
+                                                                    monkeypatch, capsys):
+    import lensmc.pipeline as pipeline
+    from lensmc.cli import main
+    from lensmc.pipeline import read_catalogue_file
+
+    seen = []
+    real = pipeline.measure_catalogue
+
+    def spy(*args, **kwargs):
+        seen.append(kwargs["config"])
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "measure_catalogue", spy)
+    result = field[0]
+    common = ["measure", "--image", str(result.exposures[0].image), "--psf",
+              str(result.psfs[0]), "--catalog", str(result.truth_path), "--fast",
+              "--no-progress", "--calibrate", "self"]
+    output = tmp_path / "self.fits"
+    assert main([*common, "--output", str(output), "--selfcal-realisations", "2"]) == 0
+    assert (seen[0].calibrate, seen[0].selfcal_realisations) == ("self", 2)
+    table = read_catalogue_file(output)
+    ok = (np.asarray(table["FIT_FLAGS"]) & FAILED) == 0
+    assert np.any(ok) and np.all(np.isfinite(np.asarray(table["SELFCAL_G1"])[ok]))
+    assert np.all(np.asarray(table["SELFCAL_NREAL"])[ok] == 2)
+    assert main([*common, "--output", str(tmp_path / "x.fits"),
+                 "--selfcal-realisations", "1"]) == 2
+    assert "selfcal_realisations" in capsys.readouterr().err
