@@ -245,6 +245,14 @@ def markdown(summary, args, ks, snr_bins, wall):
     return "\n".join(lines)
 
 
+def _consecutive(rows):
+    """The rows sorted by galaxy and object, the galaxies renumbered 0, 1, ... (runs made
+    with --first, or several runs together)."""
+    rows = sorted(rows, key=lambda r: (r["galaxy"], r["object"]))
+    index = {g: i for i, g in enumerate(sorted({r["galaxy"] for r in rows}))}
+    return [dict(r, galaxy=index[r["galaxy"]]) for r in rows]
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--galaxies", type=int, default=300)
@@ -274,11 +282,7 @@ def main():
     lo, hi = args.snr
     snr_bins = (lo, math.sqrt(lo * hi), hi)
     if args.reanalyse:
-        rows = sorted((r for f in args.reanalyse for r in json.loads(f.read_text())),
-                      key=lambda r: (r["galaxy"], r["object"]))
-        index = {g: i for i, g in enumerate(sorted({r["galaxy"] for r in rows}))}
-        for r in rows:  # consecutive galaxies for the analysis
-            r["galaxy"] = index[r["galaxy"]]
+        rows = _consecutive([r for f in args.reanalyse for r in json.loads(f.read_text())])
         args.galaxies = len(rows) // 4
         args.realisations = len(rows[0]["samples"])
         ks = [k for k in ks if k <= args.realisations]
@@ -304,9 +308,9 @@ def main():
         pool.close()
         pool.join()
     wall = time.perf_counter() - t0
-    summary = analyse(table(rows, ks), ks, snr_bins)
     BUILD.mkdir(parents=True, exist_ok=True)
-    (args.objects or BUILD / "objects.json").write_text(json.dumps(rows))
+    (args.objects or BUILD / "objects.json").write_text(json.dumps(rows))  # before analysing
+    summary = analyse(table(_consecutive(rows), ks), ks, snr_bins)
     text = json.dumps({"args": {k: (list(v) if isinstance(v, tuple) else v)
                                 for k, v in vars(args).items()
                                 if k not in ("json", "objects", "reanalyse")},
