@@ -8,6 +8,8 @@ and unit Gaussian noise, SNR about 8-100. Every galaxy is measured by
 - ``reference``: the tempered MCMC, 10x the default burn-in and samples;
 - ``tempered``: the default configuration (derivative-free optimiser, tempered MCMC);
 - ``importance``: SLSQP pre-optimisation and SamplerKind.laplace_importance;
+- ``importance_1stage``: the same with ``importance_adapt_stages = 0`` (the Laplace proposal
+  alone, no second stage from the weighted moments);
 - ``map`` / ``map_gradient``: the MAP alone, derivative-free and with SLSQP.
 
 Printed: per SNR bin, the pull rms (mean - reference mean) / reference sigma and the variance
@@ -85,12 +87,17 @@ def configs() -> dict:
     importance = lensmc.MeasureConfig()
     importance.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
     importance.sampler.kind = _core.SamplerKind.laplace_importance
+    one_stage = lensmc.MeasureConfig()
+    one_stage.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
+    one_stage.sampler.kind = _core.SamplerKind.laplace_importance
+    one_stage.sampler.importance_adapt_stages = 0
     fast = lensmc.MeasureConfig()
     fast.map_only = True
     fast_gradient = lensmc.MeasureConfig()
     fast_gradient.map_only = True
     fast_gradient.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
     return {"reference": reference, "tempered": tempered, "importance": importance,
+            "importance_1stage": one_stage,
             "map": fast, "map_gradient": fast_gradient}
 
 
@@ -122,7 +129,7 @@ def main() -> None:
     print(f"# {args.n} galaxies, seed {args.seed}; value+gradient / value cost = {ratio:.2f}")
     print("\n| method | SNR bin | n | pull rms e1 | pull rms e2 | var ratio e1 | var ratio e2 |")
     print("|---|---|---|---|---|---|---|")
-    for name in ("tempered", "importance"):
+    for name in ("tempered", "importance_1stage", "importance"):
         e = np.stack([column(name, "e1"), column(name, "e2")])
         var = np.stack([column(name, "e1_var"), column(name, "e2_var")])
         pull = (e - ref_e) / np.sqrt(ref_var)
@@ -153,6 +160,17 @@ def main() -> None:
               f"{np.median(gcalls):.0f} | {np.median(equivalent):.0f} | {ess1} | {ess2} | "
               f"{int(np.sum((flags & gradient_bit) != 0))} / "
               f"{int(np.sum((flags & importance_bit) != 0))} |")
+    print("\n| method | " + " | ".join(f"SNR {lo}-{hi}" for lo, hi in zip(edges[:-1], edges[1:]))
+          + " | all |")
+    print("|---|" + "---|" * len(edges))
+    for name in ("importance_1stage", "importance"):
+        flags = np.array([r["flags"] for r in rows[name]])
+        fell = (flags & importance_bit) != 0
+        cells = []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            m = (snr >= lo) & (snr < hi)
+            cells.append(f"{int(fell[m].sum())}/{int(m.sum())}")
+        print(f"| {name} fallbacks | " + " | ".join(cells) + f" | {int(fell.sum())}/{fell.size} |")
     sigma = np.sqrt(ref_var)
     for a, b in (("map", "map_gradient"), ("tempered", "importance")):
         d = np.stack([column(b, "e1_map") - column(a, "e1_map"),

@@ -114,6 +114,80 @@ Eigen::MatrixXd gradient_laplace_covariance(LogTarget& target, const Eigen::Vect
   return covariance;
 }
 
+namespace {
+
+/// One stage of importance draws from a Student-t (or Gaussian) proposal.
+struct ImportanceStage {
+  Eigen::MatrixXd x;                 ///< draws × parameters
+  std::vector<double> log_l, log_w;  ///< ln L and (Pareto-smoothed) ln weight; -inf: none
+  Eigen::VectorXd weights;           ///< normalised weights (empty when none is finite)
+  double khat = kNaN, ess = kNaN;
+  std::int64_t calls = 0, invalid = 0;
+};
+
+/// `draws` points x = centre + L z √(ν/χ²_ν) (Student-t with ν = dof, L Lᵀ = covariance;
+/// Gaussian when dof is 0), their likelihoods, Pareto-smoothed weights, k̂ and ESS. The best
+/// point seen is kept in best / best_point across stages.
+ImportanceStage draw_stage(LogTarget& target, const Eigen::VectorXd& centre,
+                           const Eigen::MatrixXd& factor, int draws, int dof, Rng& rng,
+                           double& best, Eigen::VectorXd& best_point) {
+  const int n = static_cast<int>(centre.size());
+  ImportanceStage s;
+  s.x.resize(draws, n);
+  s.log_l.assign(draws, -kInf);
+  s.log_w.assign(draws, -kInf);
+  Eigen::VectorXd z(n), point(n);
+  for (int d = 0; d < draws; ++d) {
+    for (int i = 0; i < n; ++i) z[i] = rng.normal();
+    double stretch = 1.0;
+    if (dof > 0) {
+      double chi2 = 0.0;
+      for (int i = 0; i < dof; ++i) {
+        const double g = rng.normal();
+        chi2 += g * g;
+      }
+      stretch = std::sqrt(dof / chi2);
+    }
+    point = centre + stretch * (factor * z);
+    s.x.row(d) = point.transpose();
+    const double m2 = z.squaredNorm() * stretch * stretch;  // Mahalanobis distance²
+    const double log_q = dof > 0 ? -0.5 * (dof + n) * std::log1p(m2 / dof) : -0.5 * m2;
+    if (!point.allFinite() || !target.in_support(point.data())) continue;  // weight 0
+    ++s.calls;
+    const double value = target.log_likelihood(point.data());
+    if (!std::isfinite(value) || value == kInf) {
+      ++s.invalid;
+      continue;
+    }
+    s.log_l[d] = value;
+    s.log_w[d] = value - log_q;
+    if (value > best) {
+      best = value;
+      best_point = point;
+    }
+  }
+  s.khat = pareto_smooth(s.log_w);
+  const double top = *std::max_element(s.log_w.begin(), s.log_w.end());
+  if (!std::isfinite(top)) return s;
+  s.weights = Eigen::VectorXd::Zero(draws);
+  for (int d = 0; d < draws; ++d) s.weights[d] = std::exp(s.log_w[d] - top);
+  const double total = s.weights.sum();
+  if (!(total > 0)) {
+    s.weights.resize(0);
+    return s;
+  }
+  s.weights /= total;
+  s.ess = 1.0 / s.weights.squaredNorm();
+  return s;
+}
+
+bool passes(const ImportanceStage& s, const SamplerConfig& config) {
+  return s.weights.size() != 0 && std::isfinite(s.khat) && s.khat <= config.importance_max_khat &&
+         std::isfinite(s.ess) && s.ess >= config.importance_min_ess;
+}
+
+}  // namespace
+
 ChainResult run_laplace_importance(const SamplerConfig& config, LogTarget& target,
                                    const Eigen::VectorXd& start, const Eigen::VectorXd& scales,
                                    Rng& rng) {
@@ -125,71 +199,56 @@ ChainResult run_laplace_importance(const SamplerConfig& config, LogTarget& targe
                                              config.importance_step_fraction * scales,
                                              gradient_calls);
 
-  // Importance draws x = start + L z √(ν/χ²_ν) (Student-t) or start + L z (Gaussian).
   const int draws = config.importance_draws;
-  const int dof = config.importance_dof;
-  Eigen::MatrixXd x(draws, n);
-  std::vector<double> log_l(draws, -kInf), log_w(draws, -kInf);
   Eigen::VectorXd best_point = start;
   double best = -kInf;
-  double khat = kNaN, ess = kNaN;
-  Eigen::VectorXd weights;
+  ImportanceStage stage;
+  Eigen::MatrixXd proposal = covariance;  // the last stage's proposal covariance
+  int stages = 0;
   if (covariance.rows() == n) {
-    const Eigen::MatrixXd factor = Eigen::LLT<Eigen::MatrixXd>(covariance).matrixL();
-    Eigen::VectorXd z(n), point(n);
-    for (int d = 0; d < draws; ++d) {
-      for (int i = 0; i < n; ++i) z[i] = rng.normal();
-      double stretch = 1.0;
-      if (dof > 0) {
-        double chi2 = 0.0;
-        for (int i = 0; i < dof; ++i) {
-          const double g = rng.normal();
-          chi2 += g * g;
-        }
-        stretch = std::sqrt(dof / chi2);
-      }
-      point = start + stretch * (factor * z);
-      x.row(d) = point.transpose();
-      const double m2 = z.squaredNorm() * stretch * stretch;  // Mahalanobis distance²
-      const double log_q =
-          dof > 0 ? -0.5 * (dof + n) * std::log1p(m2 / dof) : -0.5 * m2;
-      if (!point.allFinite() || !target.in_support(point.data())) continue;  // weight 0
-      ++calls;
-      double value = target.log_likelihood(point.data());
-      if (!std::isfinite(value) || value == kInf) {
-        ++invalid;
-        continue;
-      }
-      log_l[d] = value;
-      log_w[d] = value - log_q;
-      if (value > best) {
-        best = value;
-        best_point = point;
-      }
-    }
-    khat = pareto_smooth(log_w);
-    const double top = *std::max_element(log_w.begin(), log_w.end());
-    weights = Eigen::VectorXd::Zero(draws);
-    if (std::isfinite(top))
-      for (int d = 0; d < draws; ++d) weights[d] = std::exp(log_w[d] - top);
-    const double total = weights.sum();
-    if (total > 0) {
-      weights /= total;
-      ess = 1.0 / weights.squaredNorm();
+    Eigen::VectorXd centre = start;
+    for (;;) {
+      const Eigen::MatrixXd factor = Eigen::LLT<Eigen::MatrixXd>(proposal).matrixL();
+      stage = draw_stage(target, centre, factor, draws, config.importance_dof, rng, best,
+                         best_point);
+      ++stages;
+      calls += stage.calls;
+      invalid += stage.invalid;
+      if (passes(stage, config) || stages > config.importance_adapt_stages ||
+          stage.weights.size() == 0)
+        break;
+      // Faint galaxies' posteriors are skewed (in r_e and with it the flux): their mean lies
+      // up to a few Laplace σ from the MAP and their r_e variance is up to a few times the
+      // Hessian's, so the Laplace proposal's weights fail. The failed draws still locate the
+      // bulk: redraw from their weighted mean with the average of their weighted covariance
+      // and the Laplace one (positive definite even when a few draws carry all the weight).
+      const Eigen::VectorXd mean = stage.x.transpose() * stage.weights;
+      const Eigen::MatrixXd centred = stage.x.rowwise() - mean.transpose();
+      const double unbias = std::max(1e-12, 1.0 - stage.weights.squaredNorm());
+      const Eigen::MatrixXd weighted =
+          (centred.transpose() * stage.weights.asDiagonal() * centred) / unbias;
+      const Eigen::MatrixXd next = 0.25 * (weighted + weighted.transpose()) + 0.5 * covariance;
+      if (!mean.allFinite() || !next.allFinite() ||
+          Eigen::LLT<Eigen::MatrixXd>(next).info() != Eigen::Success)
+        break;
+      centre = mean;
+      proposal = next;
     }
   }
+  const Eigen::MatrixXd& x = stage.x;
+  const std::vector<double>& log_l = stage.log_l;
+  const Eigen::VectorXd& weights = stage.weights;
+  const double khat = stage.khat, ess = stage.ess;
 
-  const bool accepted = covariance.rows() == n && std::isfinite(khat) &&
-                        khat <= config.importance_max_khat && std::isfinite(ess) &&
-                        ess >= config.importance_min_ess;
+  const bool accepted = covariance.rows() == n && passes(stage, config);
   if (!accepted) {
-    // The paper's chain, started along the Laplace covariance when there is one.
+    // The paper's chain, started along the last proposal's covariance when there is one.
     SamplerConfig fallback = config;
     fallback.kind = SamplerKind::tempered_metropolis;
-    if (covariance.rows() == n && fallback.initial_covariance.size() == 0) {
+    if (proposal.rows() == n && fallback.initial_covariance.size() == 0) {
       fallback.initial_covariance =
-          (config.proposal_scale * config.proposal_scale / n) * covariance;
-      fallback.initial_scales = covariance.diagonal().cwiseSqrt();
+          (config.proposal_scale * config.proposal_scale / n) * proposal;
+      fallback.initial_scales = proposal.diagonal().cwiseSqrt();
     }
     ChainResult result = TemperedSampler(fallback).run(target, start, rng);
     result.kind = SamplerKind::laplace_importance;
@@ -199,6 +258,7 @@ ChainResult run_laplace_importance(const SamplerConfig& config, LogTarget& targe
     result.gradient_calls = gradient_calls;
     result.importance_khat = khat;
     result.importance_ess = ess;
+    result.importance_stages = stages;
     if (best > result.best_log_likelihood) {
       result.best_log_likelihood = best;
       result.best_point = best_point;
@@ -221,9 +281,10 @@ ChainResult run_laplace_importance(const SamplerConfig& config, LogTarget& targe
   result.likelihood_calls = calls;
   result.invalid_likelihood_calls = invalid;
   result.gradient_calls = gradient_calls;
-  result.proposal_covariance = covariance;
+  result.proposal_covariance = proposal;
   result.importance_khat = khat;
   result.importance_ess = ess;
+  result.importance_stages = stages;
   if (invalid > 0) result.flags |= chain_flag::likelihood_not_finite;
   if (config.keep_chain) {
     // Systematic resampling into `samples` equally weighted rows.

@@ -522,6 +522,8 @@ void SamplerConfig::validate() const {
           "must be finite and positive");
   require(std::isfinite(importance_min_ess) && importance_min_ess >= 0, "importance_min_ess",
           "must be finite and >= 0");
+  require(importance_adapt_stages >= 0 && importance_adapt_stages <= 10,
+          "importance_adapt_stages", "must be in 0-10");
   require(std::isfinite(importance_step_fraction) && importance_step_fraction > 0,
           "importance_step_fraction", "must be finite and positive");
 }

@@ -124,6 +124,7 @@ TEST(ImportanceSampler, KeptChainIsAnEquallyWeightedResample) {
 TEST(ImportanceSampler, BananaFailsTheDiagnosticAndFallsBackToTheTemperedChain) {
   Banana target;
   SamplerConfig c = importance();
+  c.importance_adapt_stages = 0;  // the Laplace proposal alone (test_importance_adaptive.cpp)
   Rng rng(7);
   const Eigen::VectorXd start = Eigen::VectorXd::Zero(2);
   const ChainResult r = TemperedSampler(c).run(target, start, rng);

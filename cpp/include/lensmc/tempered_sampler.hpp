@@ -58,8 +58,11 @@ enum class SamplerKind : int {
   /// of the target's gradient, then importance sampling from a Student-t (or Gaussian)
   /// proposal with that covariance, Pareto-smoothed weights. When the target has no
   /// gradient, the covariance fails, or the weights fail their diagnostic (k̂ above
-  /// importance_max_khat or ESS below importance_min_ess), it falls back to
-  /// tempered_metropolis with the same config and sets chain_flag::importance_fallback.
+  /// importance_max_khat or ESS below importance_min_ess) in every one of the
+  /// 1 + importance_adapt_stages stages, it falls back to tempered_metropolis with the same
+  /// config and sets chain_flag::importance_fallback. Each further stage draws afresh from
+  /// a proposal centred on the previous stage's weighted mean, with the average of its
+  /// weighted covariance and the Laplace one; only the last stage's draws are used.
   laplace_importance = 3,
 };
 
@@ -155,6 +158,13 @@ struct SamplerConfig {
   double importance_max_khat = 0.7;
   /// ... or when their effective sample size (Σw)² / Σw² is below this.
   double importance_min_ess = 50.0;
+  /// When the draws fail their diagnostic, draw again, up to this many times, from a
+  /// Student-t centred on the failed draws' weighted mean with covariance ½ (their weighted
+  /// covariance + the Laplace one), before falling back to the MCMC (0: one stage only).
+  /// Faint galaxies' posteriors are skewed in size and flux: their mean lies up to a few
+  /// Laplace σ from the MAP and their r_e variance is up to a few times the Hessian's, which
+  /// the Laplace proposal misses and one such step corrects.
+  int importance_adapt_stages = 1;
   /// Finite-difference step of the Hessian (central differences of the gradient), as a
   /// fraction of each parameter's initial proposal scale (initial_scales or initial_scale).
   double importance_step_fraction = 0.2;
@@ -215,6 +225,9 @@ struct SamplerConfig {
           "laplace_importance: fall back to the MCMC when the Pareto k-hat exceeds this.");
     visit("importance_min_ess", &C::importance_min_ess,
           "laplace_importance: fall back to the MCMC when the weights' ESS is below this.");
+    visit("importance_adapt_stages", &C::importance_adapt_stages,
+          "laplace_importance: redraws from the failed draws' weighted moments before the "
+          "MCMC fallback (0: none).");
     visit("importance_step_fraction", &C::importance_step_fraction,
           "laplace_importance: Hessian difference step, fraction of the initial scales.");
     visit("keep_chain", &C::keep_chain,
@@ -311,6 +324,9 @@ struct ChainResult {
   /// rejected draws): Pareto k̂ of the importance weights and their ESS (Σw)² / Σw².
   double importance_khat = std::numeric_limits<double>::quiet_NaN();
   double importance_ess = std::numeric_limits<double>::quiet_NaN();
+  /// laplace_importance only: stages of draws made (0 when the Laplace covariance failed;
+  /// 1 + importance_adapt_stages at most).
+  int importance_stages = 0;
   /// Value-and-gradient calls (laplace_importance's Hessian), not counted in likelihood_calls.
   std::int64_t gradient_calls = 0;
 };
@@ -352,7 +368,7 @@ struct ChainResult {
 /// of one walker (stride W in chain_statistics), so ESS = samples / τ counts every walker.
 ///
 /// laplace_importance: see SamplerKind. mean and covariance are the weighted (Pareto-smoothed)
-/// moments of the draws; effective_sample_size is importance_ess for every parameter,
+/// moments of the last stage's draws; effective_sample_size is importance_ess for every parameter,
 /// autocorrelation_time is draws / ESS, acceptance_rate is ESS / draws.
 ///
 /// parallel_tempering: pt_temperatures adaptive Metropolis chains at the fixed ladder T_k, all
