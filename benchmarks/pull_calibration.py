@@ -76,6 +76,10 @@ SMALL_FRACTION, SMALL_RANGE, LARGE_RANGE = 0.3, (0.11, 0.16), (0.16, 0.6)
 E_SIGMA, E_LIMIT, GMAG = 0.25, 0.8, 0.02
 PAIR_SEPARATION = (0.5, 1.0)  # arcsec
 JACOBIAN = ((PIXEL_SCALE, 0.0), (0.0, PIXEL_SCALE))
+#: Measurement modes: the default MCMC and MAP, the candidate default (SLSQP optimiser and
+#: the Laplace-importance sampler, the tempered MCMC its fallback) and its MAP, and a
+#: reference tempered chain of 10x the default burn-in and samples.
+ALL_MODES = ("mcmc", "map", "candidate", "candidate_map", "reference")
 MODES = ("mcmc", "map")
 
 _WORKER = {}
@@ -119,7 +123,23 @@ def galsim_profile(galsim, re, bt, e, g):
         g1=g.real, g2=g.imag)
 
 
-def init_worker(seed, samples=0):
+def mode_config(lensmc, mode, seed, samples=0):
+    """The MeasureConfig of a measurement mode (see ALL_MODES)."""
+    config = lensmc.MeasureConfig()
+    config.seed = seed
+    config.map_only = mode in ("map", "candidate_map")
+    if samples > 0:
+        config.sampler.samples = samples
+    if mode.startswith("candidate"):
+        config.optimiser.gradient_algorithm = lensmc._core.GradientAlgorithm.slsqp
+        config.sampler.kind = lensmc._core.SamplerKind.laplace_importance
+    if mode == "reference":
+        for field in ("burn_in", "samples", "cool_steps", "adapt_every"):
+            setattr(config.sampler, field, 10 * getattr(config.sampler, field))
+    return config
+
+
+def init_worker(seed, samples=0, modes=MODES):
     import galsim
     import lensmc
 
@@ -132,14 +152,7 @@ def init_worker(seed, samples=0):
                               method="no_pixel").array.astype(np.float64)
         convolvers[size] = lensmc.PSFConvolver(image / image.sum(), size,
                                                oversampling=OVERSAMPLING)
-    configs = {}
-    for mode in MODES:
-        config = lensmc.MeasureConfig()
-        config.seed = seed
-        config.map_only = mode == "map"
-        if samples > 0:
-            config.sampler.samples = samples
-        configs[mode] = config
+    configs = {mode: mode_config(lensmc, mode, seed, samples) for mode in modes}
     _WORKER.update(galsim=galsim, lensmc=lensmc, psf=psf, convolvers=convolvers,
                    configs=configs, bank=lensmc.TemplateBank(), seed=seed)
 
@@ -209,16 +222,16 @@ def measure_case(case):
     return rows
 
 
-def run(cases, seed, workers, samples=0):
+def run(cases, seed, workers, samples=0, modes=MODES):
     t0 = time.perf_counter()
     rows = []
     if workers <= 1:
-        init_worker(seed, samples)
+        init_worker(seed, samples, modes)
         results = map(measure_case, cases)
         pool = None
     else:
         pool = multiprocessing.get_context("spawn").Pool(workers, initializer=init_worker,
-                                                         initargs=(seed, samples))
+                                                         initargs=(seed, samples, modes))
         results = pool.imap(measure_case, cases, chunksize=4)
     every = max(1, len(cases) // 20)
     try:
@@ -262,24 +275,80 @@ def pull_stats(rows, mode):
                centred_rms=float(np.sqrt(np.mean(centred ** 2))),
                mean=float(np.mean(pulls)), max_abs=float(np.max(np.abs(pulls))),
                frac_3sigma=float(np.mean(np.abs(pulls) > 3)))
-    if mode == "mcmc":
-        ess = np.array([[r["mcmc_ess1"], r["mcmc_ess2"]] for r in rows])[ok]
+    if not mode.endswith("map"):
+        ess = np.array([[r[f"{mode}_ess1"], r[f"{mode}_ess2"]] for r in rows])[ok]
+        cpu = np.array([r[f"{mode}_cpu"] for r in rows])[ok]
         out["median_ess"] = float(np.nanmedian(ess))
+        out["ess_per_second"] = [float(np.nanmedian(ess[:, c] / cpu)) for c in range(2)]
+        bit = 1 << 15  # IMPORTANCE_FALLBACK (flags.hpp)
+        flags = np.array([r[f"{mode}_flags"] for r in rows])[ok]
+        out["importance_fallbacks"] = int(np.sum((flags & bit) != 0))
     return out
 
 
-def analyse(rows):
+def analyse(rows, modes=MODES):
     singles = [r for r in rows if r["kind"] == "single"]
     pairs = [r for r in rows if r["kind"] == "pair"]
     table = []
     for lo, hi in zip(SNR_EDGES[:-1], SNR_EDGES[1:]):
         sel = [r for r in singles if lo <= r["snr_true"] < hi]
-        table.append({"bin": f"{lo:g}-{hi:g}", **{m: pull_stats(sel, m) for m in MODES}})
-    table.append({"bin": "all isolated", **{m: pull_stats(singles, m) for m in MODES}})
+        table.append({"bin": f"{lo:g}-{hi:g}", **{m: pull_stats(sel, m) for m in modes}})
+    table.append({"bin": "all isolated", **{m: pull_stats(singles, m) for m in modes}})
     if pairs:
-        table.append({"bin": "pair members", **{m: pull_stats(pairs, m) for m in MODES}})
-    cpu = {m: float(np.mean([r[f"{m}_cpu"] for r in rows])) for m in MODES}
-    return {"table": table, "cpu_per_object": cpu, "objects": len(rows)}
+        table.append({"bin": "pair members", **{m: pull_stats(pairs, m) for m in modes}})
+    cpu = {m: float(np.mean([r[f"{m}_cpu"] for r in rows])) for m in modes}
+    return {"table": table, "cpu_per_object": cpu, "objects": len(rows), "modes": list(modes)}
+
+
+def markdown_modes(summary):
+    """One table per mode: pull rms per SNR bin, ESS and fallbacks (any set of modes)."""
+    lines = []
+    for mode in summary["modes"]:
+        lines += ["", f"{mode}:", "", "| SNR | n | pull rms | centred | mean pull | median ESS | "
+                  "ESS/s e1, e2 | importance fallbacks |", "|---|---|---|---|---|---|---|---|"]
+        for row in summary["table"]:
+            a = row[mode]
+            if "rms" not in a:
+                continue
+            eps = a.get("ess_per_second")
+            lines.append(f"| {row['bin']} | {a['n']} | {a['rms']:.3f} ± {a['rms_err']:.3f} | "
+                         f"{a['centred_rms']:.3f} | {a['mean']:+.3f} | "
+                         f"{a.get('median_ess', math.nan):.0f} | "
+                         f"{'-' if eps is None else f'{eps[0]:.0f}, {eps[1]:.0f}'} | "
+                         f"{a.get('importance_fallbacks', '-')} |")
+    lines.append("")
+    lines.append("CPU per object: " + ", ".join(
+        f"{m} {c:.3f} s" for m, c in summary["cpu_per_object"].items()))
+    return "\n".join(lines)
+
+
+def against_reference(rows, modes):
+    """Posterior mean and variance of each mode against the reference chain, per SNR bin:
+    rms of (mean - reference mean) / reference sigma and median variance ratio."""
+    lines = ["| mode | SNR | n | pull rms e1 | pull rms e2 | var ratio e1 | var ratio e2 |",
+             "|---|---|---|---|---|---|---|"]
+    for mode in modes:
+        if mode == "reference" or mode.endswith("map"):
+            continue
+        for lo, hi in list(zip(SNR_EDGES[:-1], SNR_EDGES[1:])) + [(SNR_EDGES[0], SNR_EDGES[-1])]:
+            sel = [r for r in rows if r["kind"] == "single" and lo <= r["snr_true"] < hi]
+            if len(sel) < 2:
+                continue
+            e = np.array([[r[f"{mode}_e{c}"] for c in (1, 2)] for r in sel])
+            v = np.array([[r[f"{mode}_var{c}"] for c in (1, 2)] for r in sel])
+            re_ = np.array([[r[f"reference_e{c}"] for c in (1, 2)] for r in sel])
+            rv = np.array([[r[f"reference_var{c}"] for c in (1, 2)] for r in sel])
+            ok = np.all(np.isfinite(e) & np.isfinite(v) & np.isfinite(re_) & (rv > 0), axis=1)
+            if ok.sum() < 2:
+                continue
+            pull = (e[ok] - re_[ok]) / np.sqrt(rv[ok])
+            ratio = v[ok] / rv[ok]
+            label = "all" if (lo, hi) == (SNR_EDGES[0], SNR_EDGES[-1]) else f"{lo:g}-{hi:g}"
+            lines.append(f"| {mode} | {label} | {int(ok.sum())} | "
+                         f"{np.sqrt(np.mean(pull[:, 0] ** 2)):.3f} | "
+                         f"{np.sqrt(np.mean(pull[:, 1] ** 2)):.3f} | "
+                         f"{np.median(ratio[:, 0]):.3f} | {np.median(ratio[:, 1]):.3f} |")
+    return "\n".join(lines)
 
 
 def markdown(summary):
@@ -309,18 +378,33 @@ def main():
     parser.add_argument("--quick", action="store_true", help="240 isolated objects, 30 pairs")
     parser.add_argument("--samples", type=int, default=0,
                         help="kept MCMC samples (default: the MeasureConfig default, 200)")
+    parser.add_argument("--modes", default=",".join(MODES),
+                        help="comma-separated measurement modes of " + ", ".join(ALL_MODES) +
+                             " (default mcmc,map)")
     parser.add_argument("--json", type=Path)
     args = parser.parse_args()
     if args.quick:
         args.singles, args.pairs = 240, 30
     cases = [("single", k) for k in range(args.singles)] + [("pair", k) for k in range(args.pairs)]
     load_before = os.getloadavg()[0]
-    rows, wall = run(cases, args.seed, args.workers, args.samples)
-    summary = analyse(rows)
+    modes = tuple(m for m in args.modes.split(",") if m)
+    unknown = [m for m in modes if m not in ALL_MODES]
+    if unknown:
+        parser.error(f"--modes: unknown {unknown}; choose from {ALL_MODES}")
+    rows, wall = run(cases, args.seed, args.workers, args.samples, modes)
+    summary = analyse(rows, modes)
     summary.update(wall=wall, workers=args.workers, seed=args.seed, samples=args.samples,
                    load=f"{load_before:.1f} -> {os.getloadavg()[0]:.1f}")
-    print(markdown(summary))
-    path = args.json or BUILD / f"pulls_s{args.singles}_p{args.pairs}_seed{args.seed}.json"
+    if set(modes) == set(MODES):
+        print(markdown(summary))
+    else:
+        print(markdown_modes(summary))
+        print(f"\n{summary['objects']} objects; wall {wall:.0f} s with {args.workers} workers, "
+              f"load {summary['load']}")
+    if "reference" in modes:
+        print("\n" + against_reference(rows, modes))
+    tag = "" if set(modes) == set(MODES) else "_" + "-".join(modes)
+    path = args.json or BUILD / f"pulls_s{args.singles}_p{args.pairs}_seed{args.seed}{tag}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"summary": summary, "rows": rows}, indent=1) + "\n")
     log(f"wrote {path}")

@@ -91,12 +91,14 @@ OptimiserResult optimise(LogTarget& target, const Vector& x, const std::vector<b
   for (int i = 0; i < x.size(); ++i)
     if (free[i]) index.push_back(i);
   const int m = static_cast<int>(index.size());
-  Vector start(m), lo(m), hi(m), st(m);
+  const Vector& scale = box.scale.size() == x.size() ? box.scale : box.step;
+  Vector start(m), lo(m), hi(m), st(m), sc(m);
   for (int j = 0; j < m; ++j) {
     start[j] = std::clamp(x[index[j]], lower[index[j]], upper[index[j]]);
     lo[j] = lower[index[j]];
     hi[j] = upper[index[j]];
     st[j] = step[index[j]];
+    sc[j] = scale[index[j]];
   }
   Vector full = x, scratch;
   auto objective = [&](const double* y) {
@@ -115,7 +117,7 @@ OptimiserResult optimise(LogTarget& target, const Vector& x, const std::vector<b
     };
   }
   OptimiserResult sub =
-      maximise(objective, value_and_gradient, start, lo, hi, st, config, seed);
+      maximise(objective, value_and_gradient, start, lo, hi, st, sc, config, seed);
   OptimiserResult result = sub;
   result.x = x;
   for (int j = 0; j < m; ++j) result.x[index[j]] = sub.x[j];

@@ -15,6 +15,8 @@ namespace lensmc::detail {
 /// Box bounds and initial optimiser steps of every parameter of a fit.
 struct ParameterBox {
   Eigen::VectorXd lower, upper, step;
+  /// Scale of each parameter for the gradient algorithm (see maximise); empty: step.
+  Eigen::VectorXd scale;
 };
 
 /// Objective of the optimiser: ln L with the ellipticity disc |e| < e_max enforced by

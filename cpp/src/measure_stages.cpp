@@ -2,6 +2,8 @@
 // FitLayout they share. The summary stage is in measure_summary.cpp.
 #include "measure_stages.hpp"
 
+#include "importance_sampler.hpp"
+
 #include <algorithm>
 #include <cmath>
 
@@ -23,22 +25,28 @@ LogTarget& FitLayout::target() {
 ParameterBox FitLayout::box(const Vector& flux_scale) const {
   const Prior& prior = likelihood_.prior();
   const int n = size();
-  ParameterBox b{Vector(n), Vector(n), Vector(n)};
+  ParameterBox b{Vector(n), Vector(n), Vector(n), Vector(n)};
   for (int k = 0; k < objects(); ++k) {
     const int o = k * stride_;
-    auto set = [&](int i, double lower, double upper, double step) {
+    auto set = [&](int i, double lower, double upper, double step, double scale) {
       b.lower[o + i] = lower;
       b.upper[o + i] = upper;
       b.step[o + i] = step;
+      b.scale[o + i] = scale;
     };
-    set(param::e1, -prior.e_max, prior.e_max, 0.1);
-    set(param::e2, -prior.e_max, prior.e_max, 0.1);
-    set(param::re, prior.re_min, prior.re_max, 0.1);
-    set(param::du, -prior.offset_max, prior.offset_max, 0.05);
-    set(param::dv, -prior.offset_max, prior.offset_max, 0.05);
+    // The gradient algorithm's scales are in the ratio of typical posterior widths: r_e and
+    // the offsets are about 3x better measured than e (in their units) for galaxies of
+    // r_e ~ 0.3". On posterior_speed.py's galaxies this took L-BFGS from 18 to 14
+    // value-and-gradient calls (median) and SLSQP from 22 to 19, at the same MAPs.
+    set(param::e1, -prior.e_max, prior.e_max, 0.1, 0.1);
+    set(param::e2, -prior.e_max, prior.e_max, 0.1, 0.1);
+    set(param::re, prior.re_min, prior.re_max, 0.1, 0.03);
+    set(param::du, -prior.offset_max, prior.offset_max, 0.05, 0.015);
+    set(param::dv, -prior.offset_max, prior.offset_max, 0.05, 0.015);
     if (samples_fluxes()) {
-      set(param::flux_disc, prior.flux_min, HUGE_VAL, 0.2 * flux_scale[k]);
-      set(param::flux_bulge, prior.flux_min, HUGE_VAL, 0.2 * flux_scale[k]);
+      set(param::flux_disc, prior.flux_min, HUGE_VAL, 0.2 * flux_scale[k], 0.2 * flux_scale[k]);
+      set(param::flux_bulge, prior.flux_min, HUGE_VAL, 0.2 * flux_scale[k],
+          0.2 * flux_scale[k]);
     }
   }
   return b;
@@ -178,6 +186,16 @@ Sampling sample(FitLayout& layout, const OptimiserResult& best, const ParameterB
   s.estimate = best.x;
   s.map_point = best.x;
   if (config.map_only) {
+    // With the gradient optimiser, the Hessian from central differences of the gradient
+    // (2n value-and-gradient calls) instead of the values' O(n²): 10 gradient calls, about
+    // 23 likelihood-equivalents, instead of 51 values for one object.
+    if (config.optimiser.gradient_algorithm != GradientAlgorithm::none &&
+        layout.target().has_gradient()) {
+      std::int64_t gradient_calls = 0;
+      s.covariance =
+          gradient_laplace_covariance(layout.target(), best.x, 0.02 * box.step, gradient_calls);
+      if (s.covariance.rows() == best.x.size()) return s;
+    }
     s.covariance = laplace_covariance(layout.target(), best.x, 0.02 * box.step);
     return s;
   }

@@ -184,14 +184,27 @@ OptimiserResult maximise(const std::function<double(const double*)>& objective,
                          const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
                          const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
                          const OptimiserConfig& config, unsigned long seed) {
+  return maximise(objective, value_and_gradient, start, lower, upper, step, step, config, seed);
+}
+
+OptimiserResult maximise(const std::function<double(const double*)>& objective,
+                         const GradientObjective& value_and_gradient,
+                         const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
+                         const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
+                         const Eigen::VectorXd& scale, const OptimiserConfig& config,
+                         unsigned long seed) {
   config.validate();
   if (config.gradient_algorithm == GradientAlgorithm::none || !value_and_gradient)
     return maximise(objective, start, lower, upper, step, config, seed);
   check_box(start, lower, upper, step);
   const Eigen::Index n = start.size();
+  detail::require(scale.size() == n, "scale", "must have the size of start");
+  for (Eigen::Index i = 0; i < n; ++i)
+    detail::require(scale[i] > 0 && std::isfinite(scale[i]), "scale",
+                    "must be positive and finite");
   GradientObjectiveData data;
   data.function = &value_and_gradient;
-  data.scale = &step;
+  data.scale = &scale;
   data.lower = &lower;
   data.upper = &upper;
   data.x.resize(n);
@@ -203,12 +216,12 @@ OptimiserResult maximise(const std::function<double(const double*)>& objective,
   for (int run = 0; run <= config.gradient_restarts; ++run) {
     const int budget = config.gradient_evaluations - data.evaluations;
     if (budget <= 0) break;
-    // Work in y = (x - origin) / step: every parameter moves by O(1) per unit of y, which
+    // Work in y = (x - origin) / scale: every parameter moves by O(1) per unit of y, which
     // the quasi-Newton line searches and the truncated Newton's first steps assume.
     Eigen::VectorXd y = Eigen::VectorXd::Zero(n), y_lower(n), y_upper(n);
     for (Eigen::Index i = 0; i < n; ++i) {
-      y_lower[i] = (lower[i] - origin[i]) / step[i];
-      y_upper[i] = (upper[i] - origin[i]) / step[i];
+      y_lower[i] = (lower[i] - origin[i]) / scale[i];
+      y_upper[i] = (upper[i] - origin[i]) / scale[i];
     }
     data.origin = &origin;
     const nlopt_opt opt = nlopt_create(nlopt_gradient_algorithm(config.gradient_algorithm),

@@ -117,4 +117,16 @@ OptimiserResult maximise(const std::function<double(const double*)>& objective,
                          const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
                          const OptimiserConfig& config, unsigned long seed);
 
+/// As the gradient maximise() above, with the gradient algorithm working on parameters
+/// scaled by `scale` instead of `step` (positive, finite, one per parameter); `step` is then
+/// only the derivative-free fallback's initial step. The gradient algorithm's quasi-Newton
+/// model starts from the identity in the scaled parameters, so a scale near each parameter's
+/// posterior width (relative to the others) saves it the iterations that learn the widths.
+OptimiserResult maximise(const std::function<double(const double*)>& objective,
+                         const GradientObjective& value_and_gradient,
+                         const Eigen::VectorXd& start, const Eigen::VectorXd& lower,
+                         const Eigen::VectorXd& upper, const Eigen::VectorXd& step,
+                         const Eigen::VectorXd& scale, const OptimiserConfig& config,
+                         unsigned long seed);
+
 }  // namespace lensmc
