@@ -104,7 +104,7 @@ def make_psf():
     return diffraction_psf(config, PSF_E[0], PSF_E[1], PIXEL_SCALE)
 
 
-def init_worker(psf_image, seed, gmag, scales, mcmc, variants=VARIANTS):
+def init_worker(psf_image, seed, gmag, scales, mcmc, variants=VARIANTS, candidate=False):
     import lensmc
     from lensmc.simulation import InstrumentConfig
 
@@ -116,6 +116,9 @@ def init_worker(psf_image, seed, gmag, scales, mcmc, variants=VARIANTS):
     config = lensmc.MeasureConfig()
     config.seed = seed
     config.map_only = not mcmc
+    if candidate:  # the candidate default: SLSQP and the Laplace-importance sampler
+        config.optimiser.gradient_algorithm = lensmc._core.GradientAlgorithm.slsqp
+        config.sampler.kind = lensmc._core.SamplerKind.laplace_importance
     from astropy.wcs import WCS
 
     wcs = WCS(naxis=2)
@@ -265,7 +268,8 @@ def measure_galaxy(k):
 
 
 def run(args, psf_image):
-    init = (psf_image, args.seed, args.gmag, args.scales, args.mcmc, args.variants)
+    init = (psf_image, args.seed, args.gmag, args.scales, args.mcmc, args.variants,
+            args.candidate)
     t0 = time.perf_counter()
     rows = []
     if args.workers <= 1:
@@ -405,6 +409,8 @@ def main():
     parser.add_argument("--noiseless", action="store_true", help="add a noiseless run")
     parser.add_argument("--mcmc", action="store_true", help="posterior mean instead of MAP")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--candidate", action="store_true",
+                        help="SLSQP optimiser and the laplace_importance sampler")
     parser.add_argument("--variants", nargs="+", choices=VARIANTS, default=list(VARIANTS))
     parser.add_argument("--json", type=Path)
     parser.add_argument("--analyse", type=Path, metavar="NPZ",
@@ -422,7 +428,8 @@ def main():
     summary = analyse(t, args.scales, args.variants)
     print(markdown(summary, args.scales, args, wall))
     BUILD.mkdir(parents=True, exist_ok=True)
-    name = f"noise_bias_n{args.galaxies}_seed{args.seed}_{'mcmc' if args.mcmc else 'map'}"
+    name = (f"noise_bias_n{args.galaxies}_seed{args.seed}_{'mcmc' if args.mcmc else 'map'}"
+            + ("_candidate" if args.candidate else ""))
     np.savez(BUILD / f"{name}.npz", **t)
     out = args.json or BUILD / f"{name}.json"
     out.write_text(json.dumps({"args": {k: v for k, v in vars(args).items()

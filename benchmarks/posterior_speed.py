@@ -10,7 +10,8 @@ and unit Gaussian noise, SNR about 8-100. Every galaxy is measured by
 - ``importance``: SLSQP pre-optimisation and SamplerKind.laplace_importance;
 - ``importance_1stage``: the same with ``importance_adapt_stages = 0`` (the Laplace proposal
   alone, no second stage from the weighted moments);
-- ``map`` / ``map_gradient``: the MAP alone, derivative-free and with SLSQP.
+- ``map`` / ``map_gradient`` / ``map_lbfgs``: the MAP alone, derivative-free, with SLSQP and
+  with L-BFGS (the gradient ones take their Laplace covariance from 2n gradient calls).
 
 Printed: per SNR bin, the pull rms (mean - reference mean) / reference sigma and the variance
 ratio to the reference, for e1 and e2; likelihood calls and likelihood-equivalent calls
@@ -96,9 +97,12 @@ def configs() -> dict:
     fast_gradient = lensmc.MeasureConfig()
     fast_gradient.map_only = True
     fast_gradient.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
+    fast_lbfgs = lensmc.MeasureConfig()
+    fast_lbfgs.map_only = True
+    fast_lbfgs.optimiser.gradient_algorithm = _core.GradientAlgorithm.lbfgs
     return {"reference": reference, "tempered": tempered, "importance": importance,
             "importance_1stage": one_stage,
-            "map": fast, "map_gradient": fast_gradient}
+            "map": fast, "map_gradient": fast_gradient, "map_lbfgs": fast_lbfgs}
 
 
 def main() -> None:
@@ -141,8 +145,9 @@ def main() -> None:
                   f"{np.median(var[0, m] / ref_var[0, m]):.3f} | "
                   f"{np.median(var[1, m] / ref_var[1, m]):.3f} |")
     print("\n| method | s/object (mean) | value calls | gradient calls | "
-          "equivalent calls (median) | ESS/s e1 | ESS/s e2 | gradient / importance fallbacks |")
-    print("|---|---|---|---|---|---|---|---|")
+          "equivalent calls (median) | optimiser equivalent calls (median) | ESS/s e1 | "
+          "ESS/s e2 | gradient / importance fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|")
     gradient_bit = lensmc.MEASUREMENT_FLAGS["GRADIENT_FALLBACK"]
     importance_bit = lensmc.MEASUREMENT_FLAGS["IMPORTANCE_FALLBACK"]
     for name in rows:
@@ -150,6 +155,9 @@ def main() -> None:
         calls = column(name, "likelihood_calls")
         gcalls = column(name, "gradient_calls")
         equivalent = calls + ratio * gcalls
+        # The pre-optimisation alone: its value calls, and its gradient calls (all but the
+        # 2n = 10 of the gradient Hessian, which the gradient paths make after it).
+        optimiser = column(name, "optimiser_calls") + ratio * np.maximum(gcalls - 10, 0)
         flags = np.array([r["flags"] for r in rows[name]])
         if name.startswith("map"):
             ess1 = ess2 = "-"
@@ -157,7 +165,8 @@ def main() -> None:
             ess1 = f"{np.median(column(name, 'ess_e1') / seconds):.0f}"
             ess2 = f"{np.median(column(name, 'ess_e2') / seconds):.0f}"
         print(f"| {name} | {seconds.mean() * 1e3:.1f} ms | {np.median(calls):.0f} | "
-              f"{np.median(gcalls):.0f} | {np.median(equivalent):.0f} | {ess1} | {ess2} | "
+              f"{np.median(gcalls):.0f} | {np.median(equivalent):.0f} | "
+              f"{np.median(optimiser):.0f} | {ess1} | {ess2} | "
               f"{int(np.sum((flags & gradient_bit) != 0))} / "
               f"{int(np.sum((flags & importance_bit) != 0))} |")
     print("\n| method | " + " | ".join(f"SNR {lo}-{hi}" for lo, hi in zip(edges[:-1], edges[1:]))
@@ -172,7 +181,7 @@ def main() -> None:
             cells.append(f"{int(fell[m].sum())}/{int(m.sum())}")
         print(f"| {name} fallbacks | " + " | ".join(cells) + f" | {int(fell.sum())}/{fell.size} |")
     sigma = np.sqrt(ref_var)
-    for a, b in (("map", "map_gradient"), ("tempered", "importance")):
+    for a, b in (("map", "map_gradient"), ("map", "map_lbfgs"), ("tempered", "importance")):
         d = np.stack([column(b, "e1_map") - column(a, "e1_map"),
                       column(b, "e2_map") - column(a, "e2_map")]) / sigma
         print(f"\nMAP {b} vs {a}: |dMAP|/sigma max {np.abs(d).max():.4f}, "

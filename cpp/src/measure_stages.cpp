@@ -200,7 +200,14 @@ Sampling sample(FitLayout& layout, const OptimiserResult& best, const ParameterB
     return s;
   }
   SamplerConfig sc;
-  if (config.sampler.kind == SamplerKind::laplace_importance) {
+  if (config.sampler.kind == SamplerKind::laplace_importance && layout.samples_fluxes()) {
+    // Groups: the importance sampler's fallback is then the default chain, started from the
+    // same proposal (the values' Laplace covariance, capped at the box's steps). Started from
+    // the gradient Hessian's, or the importance stages', covariance instead, 14-parameter
+    // pair chains came back with variances 10-100x too small (GalSim pairs 0.5-1" apart,
+    // pull_calibration.py), which the 2n-call Hessian does not save there.
+    sc = proposal_from_optimum(layout.target(), best, box, config);
+  } else if (config.sampler.kind == SamplerKind::laplace_importance) {
     // The importance sampler builds its own Laplace covariance from the gradient (2n calls
     // instead of proposal_from_optimum's O(n²) values); its Hessian steps are
     // importance_step_fraction of these scales (by default 0.02 of the box's steps, as
