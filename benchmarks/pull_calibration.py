@@ -77,9 +77,10 @@ E_SIGMA, E_LIMIT, GMAG = 0.25, 0.8, 0.02
 PAIR_SEPARATION = (0.5, 1.0)  # arcsec
 JACOBIAN = ((PIXEL_SCALE, 0.0), (0.0, PIXEL_SCALE))
 #: Measurement modes: the default MCMC and MAP, the candidate default (SLSQP optimiser and
-#: the Laplace-importance sampler, the tempered MCMC its fallback) and its MAP, and a
+#: the Laplace-importance sampler, the tempered MCMC its fallback), its MAP, the candidate
+#: with a single importance stage (importance_adapt_stages = 0), and a
 #: reference tempered chain of 10x the default burn-in and samples.
-ALL_MODES = ("mcmc", "map", "candidate", "candidate_map", "reference")
+ALL_MODES = ("mcmc", "map", "candidate", "candidate_map", "candidate_1stage", "reference")
 MODES = ("mcmc", "map")
 
 _WORKER = {}
@@ -133,6 +134,8 @@ def mode_config(lensmc, mode, seed, samples=0):
     if mode.startswith("candidate"):
         config.optimiser.gradient_algorithm = lensmc._core.GradientAlgorithm.slsqp
         config.sampler.kind = lensmc._core.SamplerKind.laplace_importance
+    if mode == "candidate_1stage":
+        config.sampler.importance_adapt_stages = 0
     if mode == "reference":
         for field in ("burn_in", "samples", "cool_steps", "adapt_every"):
             setattr(config.sampler, field, 10 * getattr(config.sampler, field))
