@@ -8,7 +8,10 @@ and unit Gaussian noise, SNR about 8-100. Every galaxy is measured by
 - ``reference``: the tempered MCMC, 10x the default burn-in and samples;
 - ``tempered``: the default configuration (derivative-free optimiser, tempered MCMC);
 - ``importance``: SLSQP pre-optimisation and SamplerKind.laplace_importance;
-- ``map`` / ``map_gradient``: the MAP alone, derivative-free and with SLSQP.
+- ``importance_1stage``: the same with ``importance_adapt_stages = 0`` (the Laplace proposal
+  alone, no second stage from the weighted moments);
+- ``map`` / ``map_gradient`` / ``map_lbfgs``: the MAP alone, derivative-free, with SLSQP and
+  with L-BFGS (the gradient ones take their Laplace covariance from 2n gradient calls).
 
 Printed: per SNR bin, the pull rms (mean - reference mean) / reference sigma and the variance
 ratio to the reference, for e1 and e2; likelihood calls and likelihood-equivalent calls
@@ -85,13 +88,21 @@ def configs() -> dict:
     importance = lensmc.MeasureConfig()
     importance.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
     importance.sampler.kind = _core.SamplerKind.laplace_importance
+    one_stage = lensmc.MeasureConfig()
+    one_stage.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
+    one_stage.sampler.kind = _core.SamplerKind.laplace_importance
+    one_stage.sampler.importance_adapt_stages = 0
     fast = lensmc.MeasureConfig()
     fast.map_only = True
     fast_gradient = lensmc.MeasureConfig()
     fast_gradient.map_only = True
     fast_gradient.optimiser.gradient_algorithm = _core.GradientAlgorithm.slsqp
+    fast_lbfgs = lensmc.MeasureConfig()
+    fast_lbfgs.map_only = True
+    fast_lbfgs.optimiser.gradient_algorithm = _core.GradientAlgorithm.lbfgs
     return {"reference": reference, "tempered": tempered, "importance": importance,
-            "map": fast, "map_gradient": fast_gradient}
+            "importance_1stage": one_stage,
+            "map": fast, "map_gradient": fast_gradient, "map_lbfgs": fast_lbfgs}
 
 
 def main() -> None:
@@ -122,7 +133,7 @@ def main() -> None:
     print(f"# {args.n} galaxies, seed {args.seed}; value+gradient / value cost = {ratio:.2f}")
     print("\n| method | SNR bin | n | pull rms e1 | pull rms e2 | var ratio e1 | var ratio e2 |")
     print("|---|---|---|---|---|---|---|")
-    for name in ("tempered", "importance"):
+    for name in ("tempered", "importance_1stage", "importance"):
         e = np.stack([column(name, "e1"), column(name, "e2")])
         var = np.stack([column(name, "e1_var"), column(name, "e2_var")])
         pull = (e - ref_e) / np.sqrt(ref_var)
@@ -134,8 +145,9 @@ def main() -> None:
                   f"{np.median(var[0, m] / ref_var[0, m]):.3f} | "
                   f"{np.median(var[1, m] / ref_var[1, m]):.3f} |")
     print("\n| method | s/object (mean) | value calls | gradient calls | "
-          "equivalent calls (median) | ESS/s e1 | ESS/s e2 | gradient / importance fallbacks |")
-    print("|---|---|---|---|---|---|---|---|")
+          "equivalent calls (median) | optimiser equivalent calls (median) | ESS/s e1 | "
+          "ESS/s e2 | gradient / importance fallbacks |")
+    print("|---|---|---|---|---|---|---|---|---|")
     gradient_bit = lensmc.MEASUREMENT_FLAGS["GRADIENT_FALLBACK"]
     importance_bit = lensmc.MEASUREMENT_FLAGS["IMPORTANCE_FALLBACK"]
     for name in rows:
@@ -143,6 +155,9 @@ def main() -> None:
         calls = column(name, "likelihood_calls")
         gcalls = column(name, "gradient_calls")
         equivalent = calls + ratio * gcalls
+        # The pre-optimisation alone: its value calls, and its gradient calls (all but the
+        # 2n = 10 of the gradient Hessian, which the gradient paths make after it).
+        optimiser = column(name, "optimiser_calls") + ratio * np.maximum(gcalls - 10, 0)
         flags = np.array([r["flags"] for r in rows[name]])
         if name.startswith("map"):
             ess1 = ess2 = "-"
@@ -150,11 +165,23 @@ def main() -> None:
             ess1 = f"{np.median(column(name, 'ess_e1') / seconds):.0f}"
             ess2 = f"{np.median(column(name, 'ess_e2') / seconds):.0f}"
         print(f"| {name} | {seconds.mean() * 1e3:.1f} ms | {np.median(calls):.0f} | "
-              f"{np.median(gcalls):.0f} | {np.median(equivalent):.0f} | {ess1} | {ess2} | "
+              f"{np.median(gcalls):.0f} | {np.median(equivalent):.0f} | "
+              f"{np.median(optimiser):.0f} | {ess1} | {ess2} | "
               f"{int(np.sum((flags & gradient_bit) != 0))} / "
               f"{int(np.sum((flags & importance_bit) != 0))} |")
+    print("\n| method | " + " | ".join(f"SNR {lo}-{hi}" for lo, hi in zip(edges[:-1], edges[1:]))
+          + " | all |")
+    print("|---|" + "---|" * len(edges))
+    for name in ("importance_1stage", "importance"):
+        flags = np.array([r["flags"] for r in rows[name]])
+        fell = (flags & importance_bit) != 0
+        cells = []
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            m = (snr >= lo) & (snr < hi)
+            cells.append(f"{int(fell[m].sum())}/{int(m.sum())}")
+        print(f"| {name} fallbacks | " + " | ".join(cells) + f" | {int(fell.sum())}/{fell.size} |")
     sigma = np.sqrt(ref_var)
-    for a, b in (("map", "map_gradient"), ("tempered", "importance")):
+    for a, b in (("map", "map_gradient"), ("map", "map_lbfgs"), ("tempered", "importance")):
         d = np.stack([column(b, "e1_map") - column(a, "e1_map"),
                       column(b, "e2_map") - column(a, "e2_map")]) / sigma
         print(f"\nMAP {b} vs {a}: |dMAP|/sigma max {np.abs(d).max():.4f}, "
