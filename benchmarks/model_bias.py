@@ -15,11 +15,16 @@ for the largest discs), the PSF is the project's Euclid-like diffraction model
 ellipticity (0.03, -0.02)), x3 oversampled; the truth is drawn with that very PSF image
 (so the PSF model is exact and only the galaxy model can be wrong), with the pixel.
 
+The families other than ``matched`` are drawn from the paper's model and its variants,
+whatever the fit's template settings, so that every setting meets the same galaxies.
 Families (disc scale length r_e log-uniform in 0.15-0.45", intrinsic |e| uniform in
 0.1-0.5 at a random angle, B/T = 0.3 where there is a bulge):
 
-* ``matched``: the model itself (disc truncated at 4.5 r_e, n = 1 bulge with r_h = 0.15 r_e
-  truncated at 4.5 r_h), the control;
+* ``matched``: the model itself (the fit's template settings, ``--template``; by default the
+  bank's defaults), the control;
+* ``paper``: the matched family's galaxies drawn from the paper's model (disc truncated at
+  4.5 r_e, n = 1 bulge with r_h = 0.15 r_e truncated at 4.5 r_h): the same as ``matched``
+  when the fit uses the paper's model, a model-bias family otherwise;
 * ``untruncated``: an untruncated exponential disc alone;
 * ``sersic``: truncated disc + Sersic bulge with n = 1, 2, 3, 4 in turn and r_h / r_e
   log-uniform in 0.05-0.5;
@@ -71,10 +76,17 @@ PIXEL_SCALE = 0.1
 OVERSAMPLING = 3
 JACOBIAN = np.diag([PIXEL_SCALE, PIXEL_SCALE])
 PSF_E = (0.03, -0.02)
-FAMILIES = ("matched", "untruncated", "sersic", "misaligned", "offcentre", "knots", "small")
+FAMILIES = ("matched", "untruncated", "sersic", "misaligned", "offcentre", "knots", "small",
+            "paper")
 ROTATIONS = 4
 SHEARS = ((1, 0), (-1, 0), (0, 1), (0, -1))  # in units of gmag
-BULGE_B = 2.0 - 0.331  # the template bank's b for n = 1
+#: The template settings a run can vary (``--template``, ``--grid``): TemplateBank arguments.
+TEMPLATE_FIELDS = ("disc_truncation", "bulge_sersic_index", "bulge_size_ratio",
+                   "bulge_truncation", "kappa_max")
+#: The paper's model (DESIGN.md section 2). The families other than ``matched`` are drawn
+#: from it, whatever template the fit uses, so that every candidate meets the same galaxies.
+PAPER_MODEL = {"disc_truncation": 4.5, "bulge_sersic_index": 1.0, "bulge_size_ratio": 0.15,
+               "bulge_truncation": 4.5}
 
 
 def log(*args):
@@ -89,11 +101,26 @@ def make_psf():
     return diffraction_psf(PSFConfig(), PSF_E[0], PSF_E[1], PIXEL_SCALE).image
 
 
-def _model_galaxy(galsim, re, bt, gsp):
-    disc = galsim.Sersic(n=1, scale_radius=re, trunc=4.5 * re, gsparams=gsp)
-    rh = 0.15 * re
-    bulge = galsim.Sersic(n=1, scale_radius=rh / BULGE_B, trunc=4.5 * rh, gsparams=gsp)
+def _model_galaxy(galsim, re, gsp, model):
+    """The model's truncated disc and bulge of scale length `re` (`model`: template dict)."""
+    disc = galsim.Sersic(n=1, scale_radius=re, trunc=model["disc_truncation"] * re,
+                         gsparams=gsp)
+    n = model["bulge_sersic_index"]
+    rh = model["bulge_size_ratio"] * re
+    b = 2.0 * n - 0.331  # the template bank's Sersic coefficient
+    bulge = galsim.Sersic(n=n, scale_radius=rh / b**n, trunc=model["bulge_truncation"] * rh,
+                          gsparams=gsp)
     return disc, bulge
+
+
+def bank_settings(template):
+    """The full template settings: the bank's defaults overridden by `template`."""
+    import lensmc
+
+    config = lensmc.TemplateBank().config
+    settings = {name: float(getattr(config, name)) for name in TEMPLATE_FIELDS}
+    settings.update({name: float(value) for name, value in (template or {}).items()})
+    return settings
 
 
 def _shape(profile, e):
@@ -102,18 +129,31 @@ def _shape(profile, e):
     return profile.shear(g1=e.real, g2=e.imag).dilate(math.sqrt((1 - a) / (1 + a)))
 
 
-def draw_family(family, k, seed):
-    """Galaxy `k` of `family`: (GalSim profile before rotation and shear, r_e for the stamp)."""
+def rng_family(family):
+    """The family whose random streams `family` uses: the paper family is the matched one's
+    galaxies (shapes, sizes, offsets) drawn from the paper's model."""
+    return "matched" if family == "paper" else family
+
+
+def draw_family(family, k, seed, matched_model=None):
+    """Galaxy `k` of `family`: (GalSim profile before rotation and shear, r_e for the stamp).
+
+    `matched_model` (template settings, default the bank's defaults) is the model the
+    ``matched`` family is drawn from; the other families use :data:`PAPER_MODEL`.
+    """
     import galsim
 
-    rng = np.random.default_rng([seed, FAMILIES.index(family), k])
+    rng = np.random.default_rng([seed, FAMILIES.index(rng_family(family)), k])
     gsp = galsim.GSParams(folding_threshold=1e-3, maxk_threshold=1e-4)
     re = math.exp(rng.uniform(math.log(0.15), math.log(0.45)))
     e = rng.uniform(0.1, 0.5) * np.exp(2j * rng.uniform(0, math.pi))
     bt = 0.3
-    disc, bulge = _model_galaxy(galsim, re, bt, gsp)
-    if family == "matched":
+    disc, bulge = _model_galaxy(galsim, re, gsp, PAPER_MODEL)
+    if family == "paper":
         gal = _shape(galsim.Add([(1 - bt) * disc, bt * bulge]), e)
+    elif family == "matched":
+        m_disc, m_bulge = _model_galaxy(galsim, re, gsp, matched_model or bank_settings(None))
+        gal = _shape(galsim.Add([(1 - bt) * m_disc, bt * m_bulge]), e)
     elif family == "untruncated":
         gal = _shape(galsim.Exponential(scale_radius=re, gsparams=gsp), e)
     elif family == "sersic":
@@ -152,27 +192,28 @@ def stamp_size(re):
 
 def galaxy_job(args):
     """Every stamp of one galaxy, measured: a dict of arrays (rotation x shear x snr)."""
-    family, k, seed, gmag, snrs, metacal_noisy, psf_image, psf_threshold, map_only = args
+    (family, k, seed, gmag, snrs, metacal_noisy, psf_image, psf_threshold, map_only,
+     template) = args
     import galsim
 
     import lensmc
     from lensmc.metacal import MetacalConfig, MetacalStamp, metacal_fit, metacal_versions
 
-    gal, re = draw_family(family, k, seed)
+    gal, re = draw_family(family, k, seed, bank_settings(template))
     n = stamp_size(re)
     wcs = galsim.JacobianWCS(*JACOBIAN.ravel())
     psf = galsim.InterpolatedImage(
         galsim.Image(psf_image, wcs=galsim.JacobianWCS(*(JACOBIAN / OVERSAMPLING).ravel())),
         x_interpolant="lanczos11")
     gsp = galsim.GSParams(folding_threshold=1e-3, maxk_threshold=1e-4)
-    bank = lensmc.TemplateBank()
+    bank = lensmc.TemplateBank(**(template or {}))
     conv = lensmc.PSFConvolver(psf_image, stamp_size=n, oversampling=OVERSAMPLING)
     mcmc = lensmc.MeasureConfig()
     mcmc.seed = seed
     map_cfg = lensmc.MeasureConfig()
     map_cfg.seed = seed
     map_cfg.map_only = True
-    rng = np.random.default_rng([seed, 99, FAMILIES.index(family), k])
+    rng = np.random.default_rng([seed, 99, FAMILIES.index(rng_family(family)), k])
     centre = (n - 1) / 2.0
     shape = (len(snrs), ROTATIONS, len(SHEARS))
     out = {key: np.full(shape + (2,), np.nan) for key in ("e_mcmc", "e_map", "mc_e_mcmc",
@@ -338,6 +379,13 @@ def main(argv=None):
                              "aliasing rule (a larger value, a smaller reconvolution PSF)")
     parser.add_argument("--map-only", action="store_true",
                         help="MAP fits only (no posterior-mean rows; ~3x faster)")
+    parser.add_argument("--template", nargs="+", metavar="NAME=VALUE",
+                        help="TemplateBank settings of the fits (and of the matched family), "
+                             f"NAME in {', '.join(TEMPLATE_FIELDS)}; default the bank's")
+    parser.add_argument("--grid", nargs="+", metavar="NAME=V1,V2",
+                        help="fit every combination of these template settings (noiseless "
+                             "MAP only; the paper's model is always included as reference) "
+                             "and rank them (model_bias_grid.py)")
     parser.add_argument("--json", type=Path)
     parser.add_argument("--plot", type=Path, help="figure of m per family (PNG)")
     parser.add_argument("--from-json", type=Path, help="only re-print and plot a saved run")
@@ -354,8 +402,13 @@ def main(argv=None):
     n = 2 if args.quick else args.galaxies
     log(f"load average at start: {os.getloadavg()}")
     psf_image = make_psf()
+    if args.grid:
+        return run_grid(args, n, psf_image)
+    import model_bias_grid
+
+    template = {k: float(v) for k, v in model_bias_grid.parse_settings(args.template).items()}
     jobs = [(f, k, args.seed, args.gmag, tuple(args.snr), args.metacal_noisy, psf_image,
-             args.psf_threshold, args.map_only)
+             args.psf_threshold, args.map_only, template)
             for f in args.families for k in range(n)]
     t0 = time.perf_counter()
     results = []
@@ -382,6 +435,50 @@ def main(argv=None):
     log(f"results: {path}")
     if args.plot:
         plot(rows, args.plot)
+
+
+def _run_jobs(function, jobs, workers):
+    t0 = time.perf_counter()
+    results = []
+    if workers > 1:
+        import multiprocessing
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            for r in pool.map(function, jobs):
+                results.append(r)
+                log(f"{r[0]} {r[1]} done at {time.perf_counter() - t0:.0f} s")
+    else:
+        for job in jobs:
+            results.append(function(job))
+            log(f"{job[0]} {job[1]} done at {time.perf_counter() - t0:.0f} s")
+    return results
+
+
+def run_grid(args, n, psf_image):
+    """``--grid``: every candidate on the same noiseless galaxies, MAP; ranking and costs."""
+    import model_bias_grid as grid
+
+    base = bank_settings(grid.parse_settings(args.template))
+    candidates = [{**base, **combo} for combo in grid.parse_grid(args.grid)]
+    paper = {**base, **PAPER_MODEL}
+    candidates = [paper] + [c for c in candidates if c != paper]
+    log(f"{len(candidates)} candidates x {len(args.families)} families x {n} galaxies")
+    t0 = time.perf_counter()
+    jobs = [(f, k, args.seed, args.gmag, psf_image, candidates)
+            for f in args.families for k in range(n)]
+    results = _run_jobs(grid.grid_galaxy_job, jobs, args.workers)
+    wall = time.perf_counter() - t0
+    rows = grid.analyse_grid(results, candidates, args.gmag, reference=0)
+    ranking = grid.rank(rows, [f for f in args.families if f in grid.RULE_FAMILIES])
+    costs = {grid.label(c): grid.candidate_cost(c, psf_image) for c in candidates}
+    grid.print_grid(rows, ranking, costs)
+    log(f"wall {wall:.0f} s; load average at end: {os.getloadavg()}")
+    path = args.json or BUILD / f"model_bias_grid_n{n}_seed{args.seed}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"rows": rows, "ranking": ranking, "costs": costs,
+                                "galaxies": n, "gmag": args.gmag, "wall_seconds": wall,
+                                "load": os.getloadavg()}, indent=1))
+    log(f"results: {path}")
 
 
 if __name__ == "__main__":

@@ -100,6 +100,15 @@ void tabulate(const std::vector<double>& x, const std::vector<double>& c, double
 
 }  // namespace
 
+ProfileConfig ProfileConfig::paper() {
+  ProfileConfig c;
+  c.disc_truncation = 4.5;
+  c.bulge_sersic_index = 1.0;
+  c.bulge_size_ratio = 0.15;
+  c.bulge_truncation = 4.5;
+  return c;
+}
+
 void ProfileConfig::validate() const {
   using detail::require;
   require(std::isfinite(disc_truncation) && disc_truncation > 0.5 && disc_truncation <= 50,

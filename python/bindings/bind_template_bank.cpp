@@ -28,6 +28,9 @@ void bind_template_bank(py::module_& m) {
       .def_readwrite("kappa_max", &ProfileConfig::kappa_max)
       .def_readwrite("kappa_step", &ProfileConfig::kappa_step)
       .def_property_readonly("bulge_sersic_b", &ProfileConfig::bulge_sersic_b)
+      .def_static("paper", &ProfileConfig::paper,
+                  "The paper's model: disc cut at 4.5 r_e, n_b = 1 bulge with r_h = 0.15 r_e "
+                  "cut at 4.5 r_h (the preset 'paper').")
       .def("validate", &ProfileConfig::validate);
 
   py::class_<TemplateBank, std::shared_ptr<TemplateBank>>(m, "TemplateBank")

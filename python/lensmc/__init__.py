@@ -7,7 +7,7 @@ package is the Python interface to it.
 from ._core import __version__
 from .errors import InvalidArgumentError, LensMCError, PSFNormalisationWarning
 from .measure import FLAGS_VERSION, MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
-from .rendering import GalaxyRenderer, PSFConvolver, TemplateBank
+from .rendering import MODEL_PRESETS, GalaxyRenderer, PSFConvolver, TemplateBank
 
 __all__ = [
     "__version__",
@@ -22,4 +22,5 @@ __all__ = [
     "PSFConvolver",
     "PSFNormalisationWarning",
     "TemplateBank",
+    "MODEL_PRESETS",
 ]

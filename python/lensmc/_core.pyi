@@ -615,6 +615,11 @@ class MeasureConfig:
     def star_size_cut(self, arg1: typing.Any) -> None:
         ...
 class ProfileConfig:
+    @staticmethod
+    def paper() -> ProfileConfig:
+        """
+        The paper's model: disc cut at 4.5 r_e, n_b = 1 bulge with r_h = 0.15 r_e cut at 4.5 r_h (the preset 'paper').
+        """
     def __init__(self) -> None:
         ...
     def validate(self) -> None:

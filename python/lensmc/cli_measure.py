@@ -46,6 +46,9 @@ from .output_files import OutputWriteError
 
 __all__ = ["add_measure_parser", "run_measure"]
 
+#: The template models of ``--model-preset`` (lensmc.MODEL_PRESETS, spelt out so that
+#: building the parser imports nothing heavy).
+_MODEL_PRESETS = ("default", "paper")
 _SAMPLERS = ("tempered_metropolis", "affine_ensemble", "parallel_tempering", "laplace_importance")
 
 
@@ -129,6 +132,10 @@ def add_measure_parser(subparsers):
     fit.add_argument("--star-size-cut", type=float, metavar="ARCSEC",
                      help="zero shear weight unless RE_CIRC, the shear-invariant "
                           "sqrt(ab) size, exceeds this (default 0.15)")
+    fit.add_argument("--model-preset", choices=_MODEL_PRESETS, default="default",
+                     help="galaxy model of the fit: default (chosen by measured model bias, "
+                          "see benchmarks/README.md) or paper (the paper's: disc cut at "
+                          "4.5 r_e, n=1 bulge of 0.15 r_e cut at 4.5 r_h)")
     fit.add_argument("--calibrate", choices=("none", "metacal"), default="none",
                      help="metacal: also measure each object's metacalibration response "
                           "(METACAL_* columns; about 5x the fit's cost; needs GalSim)")
@@ -478,10 +485,12 @@ def _write_detections(args, catalogue):
 def _measure_and_write(args, format, exposures, psfs, catalogue, measure_config, config,
                        client, start):
     from .pipeline import measure_catalogue, write_catalogue
+    from .rendering import TemplateBank
 
     n = len(args.image)
     result = measure_catalogue(exposures, psfs, catalogue, measure_config=measure_config,
-                               config=config, workers=args.workers,
+                               config=config, bank=TemplateBank.preset(args.model_preset),
+                               workers=args.workers,
                                run_dir=args.run_dir, progress=not args.no_progress,
                                return_chains=args.chains, client=client,
                                threads=args.threads)

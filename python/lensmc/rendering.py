@@ -28,7 +28,7 @@ from ._arrays import FloatArray, as_image, as_jacobian, to_array
 from ._scalars import as_integer, as_real
 from .errors import InvalidArgumentError, PSFNormalisationWarning
 
-__all__ = ["TemplateBank", "PSFConvolver", "GalaxyRenderer"]
+__all__ = ["MODEL_PRESETS", "TemplateBank", "PSFConvolver", "GalaxyRenderer"]
 
 #: Relative deviation of a PSF image's sum from 1 above which a warning is issued.
 PSF_SUM_TOLERANCE = 1e-3
@@ -37,38 +37,73 @@ PSF_SUM_TOLERANCE = 1e-3
 Component = Literal["disc", "bulge"]
 
 
+#: Names of the template models :meth:`TemplateBank.preset` knows: ``"default"`` (the
+#: defaults, chosen by measured model bias: benchmarks/README.md, "Template defaults from
+#: model bias") and ``"paper"`` (the paper's model, DESIGN.md section 2).
+MODEL_PRESETS = ("default", "paper")
+
+
 class TemplateBank:
     """Radial Fourier templates of the truncated, unit-flux disc and bulge profiles.
 
     Parameters
     ----------
-    disc_truncation : float
+    disc_truncation : float, optional
         Disc cut-off radius in disc scale lengths (the paper's r_max / r_e).
-    bulge_sersic_index : float
+    bulge_sersic_index : float, optional
         Bulge Sérsic index n_b.
-    bulge_size_ratio : float
+    bulge_size_ratio : float, optional
         Bulge half-light radius over disc scale length, r_h / r_e.
-    bulge_truncation : float
+    bulge_truncation : float, optional
         Bulge cut-off radius in bulge half-light radii.
-    kappa_max, kappa_step : float
+    kappa_max, kappa_step : float, optional
         Extent and spacing of the tables in the dimensionless wavenumber k r_e.
+
+    Every argument left out (or None) takes the engine's default (``lensmc.ProfileConfig``);
+    :meth:`preset` builds the named models, e.g. ``TemplateBank.preset("paper")``.
 
     Notes
     -----
     Built once (about 0.1 s); immutable and safe to share between threads.
     """
 
-    def __init__(self, disc_truncation: float = 4.5, bulge_sersic_index: float = 1.0,
-                 bulge_size_ratio: float = 0.15, bulge_truncation: float = 4.5,
-                 kappa_max: float = 300.0, kappa_step: float = 0.05) -> None:
-        config = _core.ProfileConfig()
-        config.disc_truncation = float(disc_truncation)
-        config.bulge_sersic_index = float(bulge_sersic_index)
-        config.bulge_size_ratio = float(bulge_size_ratio)
-        config.bulge_truncation = float(bulge_truncation)
-        config.kappa_max = float(kappa_max)
-        config.kappa_step = float(kappa_step)
-        self._core = _core.TemplateBank(config)
+    def __init__(self, disc_truncation: Optional[float] = None,
+                 bulge_sersic_index: Optional[float] = None,
+                 bulge_size_ratio: Optional[float] = None,
+                 bulge_truncation: Optional[float] = None,
+                 kappa_max: Optional[float] = None, kappa_step: Optional[float] = None) -> None:
+        self._core = _core.TemplateBank(_profile_config(
+            _core.ProfileConfig(), disc_truncation=disc_truncation,
+            bulge_sersic_index=bulge_sersic_index, bulge_size_ratio=bulge_size_ratio,
+            bulge_truncation=bulge_truncation, kappa_max=kappa_max, kappa_step=kappa_step))
+
+    @classmethod
+    def preset(cls, name: str, **overrides: float) -> "TemplateBank":
+        """The bank of a named model (:data:`MODEL_PRESETS`), with optional overrides.
+
+        Parameters
+        ----------
+        name : {"default", "paper"}
+            ``"default"``: the defaults; ``"paper"``: the paper's model (disc cut at
+            4.5 r_e, n_b = 1 bulge with r_h = 0.15 r_e cut at 4.5 r_h).
+        **overrides : float
+            Constructor arguments that replace the preset's values.
+
+        Raises
+        ------
+        InvalidArgumentError
+            If `name` is not a preset, or an override is not a constructor argument.
+        """
+        if name not in MODEL_PRESETS:
+            raise InvalidArgumentError(f"name: expected one of {', '.join(MODEL_PRESETS)}, "
+                                       f"got {name!r}")
+        unknown = sorted(set(overrides) - set(_PROFILE_FIELDS))
+        if unknown:
+            raise InvalidArgumentError(f"{unknown[0]}: not a template bank setting")
+        base = _core.ProfileConfig.paper() if name == "paper" else _core.ProfileConfig()
+        values = {field: getattr(base, field) for field in _PROFILE_FIELDS}
+        values.update(overrides)
+        return cls(**values)
 
     @property
     def config(self) -> _core.ProfileConfig:
@@ -87,6 +122,20 @@ class TemplateBank:
     def truncated_flux_fraction(self, component: Component) -> float:
         """Fraction of the untruncated profile's flux inside the truncation radius."""
         return self._core.truncated_flux_fraction(component)
+
+
+#: The settings of a template bank (the constructor's arguments, ProfileConfig's fields).
+_PROFILE_FIELDS = ("disc_truncation", "bulge_sersic_index", "bulge_size_ratio",
+                   "bulge_truncation", "kappa_max", "kappa_step")
+
+
+def _profile_config(config: "_core.ProfileConfig",
+                    **values: Optional[float]) -> "_core.ProfileConfig":
+    """`config` with the given fields replaced (None keeps a field's value)."""
+    for name, value in values.items():
+        if value is not None:
+            setattr(config, name, as_real(value, name))
+    return config
 
 
 class PSFConvolver:

@@ -31,6 +31,11 @@ struct ProfileConfig {
   /// second derivatives gives |error| < 1e-9 at the default (measured in the tests).
   double kappa_step = 0.05;
 
+  /// The paper's model (DESIGN.md section 2; the published implementation): disc cut at
+  /// 4.5 r_e, n_b = 1 bulge with r_h = 0.15 r_e cut at 4.5 r_h; the table extent and
+  /// spacing are the defaults'. The named preset "paper" of the Python API and the CLI.
+  static ProfileConfig paper();
+
   /// Throw InvalidArgument naming the first field that is out of range.
   void validate() const;
   /// The Sérsic coefficient a_b = 2 n_b - 0.331 of the bulge (Peng et al. 2002, as the paper).
