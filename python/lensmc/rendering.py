@@ -4,6 +4,12 @@ The three objects mirror the C++ classes: a :class:`TemplateBank` (radial Fourie
 built once and shared), a :class:`PSFConvolver` (one PSF on the Fourier grid of one stamp
 size) and a :class:`GalaxyRenderer` (bank + convolver + the exposure's local Jacobian).
 
+The bank's default model is the paper's (exponential disc, n = 1 bulge with r_h = 0.15 r_e
+cut at 4.5 r_h) with one change: the disc is cut at 8 scale lengths instead of 4.5, chosen
+by measured model bias on galaxies the model does not describe (benchmarks/README.md,
+"Template defaults from model bias"). ``TemplateBank.preset("paper")`` (or
+``lensmc measure --model-preset paper``) is the paper's model exactly.
+
 Examples
 --------
 >>> import numpy as np, lensmc

@@ -46,8 +46,10 @@ TEST(TemplateBank, InterpolationAccuracyOfDefaultBank) {
 // Truncated flux of an exponential cut at R: 1 - (1 + R) e^-R.
 TEST(TemplateBank, TruncatedFluxFraction) {
   const TemplateBank bank;
-  EXPECT_NEAR(bank.truncated_flux_fraction(Component::disc), 1 - 5.5 * std::exp(-4.5), 1e-12);
-  const double b = bank.config().bulge_sersic_b() * 4.5;  // n_b = 1: same law in r / r_h
+  const double R = bank.config().disc_truncation;
+  EXPECT_NEAR(bank.truncated_flux_fraction(Component::disc), 1 - (1 + R) * std::exp(-R), 1e-12);
+  // n_b = 1: the same law in r / r_h.
+  const double b = bank.config().bulge_sersic_b() * bank.config().bulge_truncation;
   EXPECT_NEAR(bank.truncated_flux_fraction(Component::bulge), 1 - (1 + b) * std::exp(-b), 1e-12);
 }
 

@@ -1,7 +1,9 @@
 """A small model-bias ring test (the fast version of ``benchmarks/model_bias.py``): noiseless
-GalSim galaxies at 4 orientations under ±g, MAP fits. The matched model gives m consistent
-with 0; an untruncated exponential disc, whose outer 6 % of light the model's 4.5 r_e cut
-leaves out, is measured rounder (m < 0); metacal removes that bias."""
+GalSim galaxies at 4 orientations under ±g, MAP fits. The matched model (drawn from the
+bank's own settings) gives m consistent with 0; an untruncated exponential disc fitted with
+the paper's model, whose 4.5 r_e cut leaves out its outer 6 % of light, is measured rounder
+(m < 0), and metacal removes that bias; the default model (disc cut at 8 r_e) nearly removes
+it by itself."""
 
 import math
 
@@ -68,17 +70,33 @@ def _ring(bank, psf, galaxy, metacal=False):
     return m, (g[1][0] - g[-1][0]) / (2 * G) - 1
 
 
-def test_matched_model_has_no_model_bias(bank, psf):
-    re, e = 0.3, 0.3 * np.exp(0.7j)
-    disc = galsim.Sersic(n=1, scale_radius=re, trunc=4.5 * re)
-    rh = 0.15 * re
-    bulge = galsim.Sersic(n=1, scale_radius=rh / (2 - 0.331), trunc=4.5 * rh)
-    m, _ = _ring(bank, psf, _shaped(galsim.Add([0.7 * disc, 0.3 * bulge]), e))
+def _model_galaxy(bank, re):
+    """The bank's own model (truncated disc + bulge, B/T 0.3) drawn by GalSim."""
+    c = bank.config
+    disc = galsim.Sersic(n=1, scale_radius=re, trunc=c.disc_truncation * re)
+    n, rh = c.bulge_sersic_index, c.bulge_size_ratio * re
+    bulge = galsim.Sersic(n=n, scale_radius=rh / c.bulge_sersic_b**n,
+                          trunc=c.bulge_truncation * rh)
+    return galsim.Add([0.7 * disc, 0.3 * bulge])
+
+
+@pytest.mark.parametrize("preset", ["default", "paper"])
+def test_matched_model_has_no_model_bias(preset, psf):
+    bank = lensmc.TemplateBank.preset(preset)
+    m, _ = _ring(bank, psf, _shaped(_model_galaxy(bank, 0.3), 0.3 * np.exp(0.7j)))
     assert abs(m) < 5e-4
 
 
-def test_untruncated_disc_is_biased_low_and_metacal_removes_it(bank, psf):
+def test_untruncated_disc_is_biased_low_and_metacal_removes_it(psf):
     galaxy = _shaped(galsim.Exponential(scale_radius=0.3), 0.3 * np.exp(0.7j))
-    m, m_calibrated = _ring(bank, psf, galaxy, metacal=True)
+    m, m_calibrated = _ring(lensmc.TemplateBank.preset("paper"), psf, galaxy, metacal=True)
     assert -1e-2 < m < -1e-3
     assert abs(m_calibrated) < 1e-3
+
+
+def test_default_disc_truncation_reduces_the_untruncated_disc_bias(bank, psf):
+    galaxy = _shaped(galsim.Exponential(scale_radius=0.3), 0.3 * np.exp(0.7j))
+    m_default, _ = _ring(bank, psf, galaxy)
+    m_paper, _ = _ring(lensmc.TemplateBank.preset("paper"), psf, galaxy)
+    # benchmarks/README.md: -2.2e-3 with the paper's 4.5 r_e cut, -0.1e-3 with 8 r_e.
+    assert abs(m_default) < 0.3 * abs(m_paper)

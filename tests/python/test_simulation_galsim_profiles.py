@@ -21,7 +21,8 @@ def test_galsim_renderer_matches_ours(sersic, ratio, bulge_fraction):
     config.galaxy_model.bulge_sersic_index = sersic
     config.galaxy_model.bulge_size_ratio = ratio
     psf = diffraction_psf(config.psf, 0.03, 0.01, 0.1)
-    bank = TemplateBank(bulge_sersic_index=sersic, bulge_size_ratio=ratio)
+    # The simulator draws the paper's model (disc cut at 4.5 r_e) unless told otherwise.
+    bank = TemplateBank.preset("paper", bulge_sersic_index=sersic, bulge_size_ratio=ratio)
     jacobian = np.array([[0.1, 0.01], [-0.02, 0.098]])
     args = (64, jacobian, 0.3, -0.2, 0.25, 0.03, -0.04, bulge_fraction)
     ours = LensMCStampRenderer(bank, psf).render(*args)

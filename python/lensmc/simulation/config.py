@@ -158,8 +158,7 @@ class GalaxyModelConfig:
     Attributes
     ----------
     renderer : {"lensmc", "galsim"}
-        "lensmc" draws with our GalaxyRenderer (the measurement's model when the bulge
-        settings are the defaults); "galsim" draws the same profiles with GalSim, an
+        "lensmc" draws with our GalaxyRenderer; "galsim" draws the same profiles with GalSim, an
         independent renderer, e.g. for model-bias studies with a de Vaucouleurs bulge.
     bulge_sersic_index : float
         Bulge Sérsic index n_b (4 for de Vaucouleurs).
@@ -167,6 +166,11 @@ class GalaxyModelConfig:
         Bulge half-light radius over the disc scale length, r_h / r_e.
     disc_truncation, bulge_truncation : float
         Cut-off radii in units of r_e and r_h.
+
+    The defaults are the paper's model (``lensmc.TemplateBank.preset("paper")``), as the
+    paper's simulations. The measurement's default model differs in one value, the disc
+    cut at 8 r_e: a set matched to it needs ``disc_truncation=8.0``; or measure with the
+    paper's model (``--model-preset paper``).
     """
 
     renderer: str = "lensmc"
