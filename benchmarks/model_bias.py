@@ -5,6 +5,13 @@ Run with the repository's ``.venv`` interpreter (it re-executes itself with it i
     .venv/bin/python benchmarks/model_bias.py                 # default: ~12 min on 2 busy cores
     .venv/bin/python benchmarks/model_bias.py --quick         # 2 galaxies per family
     .venv/bin/python benchmarks/model_bias.py --galaxies 16 --snr inf 50 20 --metacal-noisy
+    .venv/bin/python benchmarks/model_bias.py --template disc_truncation=4.5   # the paper's disc
+    .venv/bin/python benchmarks/model_bias.py --grid disc_truncation=4.5,6,8 --galaxies 8
+
+``--template NAME=VALUE ...`` sets the fits' TemplateBank (and the matched family's model);
+``--grid NAME=V1,V2 ...`` fits every combination on the same noiseless stamps, MAP only, and
+ranks them by the worst |m| over the families (``model_bias_grid.py``; benchmarks/README.md,
+"Template defaults from model bias").
 
 For every family below, ``--galaxies`` galaxies are drawn by GalSim (the independent
 renderer), each at 4 orientations (rotated by 0, 45, 90, 135 degrees: ellipticity phases
