@@ -65,12 +65,11 @@ class TemplateBank:
     kappa_max, kappa_step : float, optional
         Extent and spacing of the tables in the dimensionless wavenumber k r_e.
 
-    Every argument left out (or None) takes the engine's default (``lensmc.ProfileConfig``);
-    :meth:`preset` builds the named models, e.g. ``TemplateBank.preset("paper")``.
-
     Notes
     -----
-    Built once (about 0.1 s); immutable and safe to share between threads.
+    Every argument left out (or None) takes the engine's default (``lensmc.ProfileConfig``);
+    :meth:`preset` builds the named models, e.g. ``TemplateBank.preset("paper")``.
+    Built once (0.1-1 s); immutable and safe to share between threads.
     """
 
     def __init__(self, disc_truncation: Optional[float] = None,
