@@ -140,8 +140,10 @@ def init_worker(seed, samples=0):
         if samples > 0:
             config.sampler.samples = samples
         configs[mode] = config
+    # The galaxies are the paper's model (DISC_TRUNCATION above): fit that model, so that
+    # the set stays matched (the default disc is cut at 8 r_e).
     _WORKER.update(galsim=galsim, lensmc=lensmc, psf=psf, convolvers=convolvers,
-                   configs=configs, bank=lensmc.TemplateBank(), seed=seed)
+                   configs=configs, bank=lensmc.TemplateBank.preset("paper"), seed=seed)
 
 
 def measure_case(case):
