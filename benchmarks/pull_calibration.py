@@ -157,7 +157,7 @@ def init_worker(seed, samples=0, modes=MODES):
                                                oversampling=OVERSAMPLING)
     configs = {mode: mode_config(lensmc, mode, seed, samples) for mode in modes}
     # The galaxies are the paper's model (DISC_TRUNCATION above): fit that model, so that
-    # the set stays matched (the default disc is cut at 8 r_e).
+    # the set stays matched (whatever the default).
     _WORKER.update(galsim=galsim, lensmc=lensmc, psf=psf, convolvers=convolvers,
                    configs=configs, bank=lensmc.TemplateBank.preset("paper"), seed=seed)
 

@@ -48,7 +48,7 @@ __all__ = ["add_measure_parser", "run_measure"]
 
 #: The template models of ``--model-preset`` (lensmc.MODEL_PRESETS, spelt out so that
 #: building the parser imports nothing heavy).
-_MODEL_PRESETS = ("default", "paper")
+_MODEL_PRESETS = ("default", "paper", "long_disc")
 _SAMPLERS = ("tempered_metropolis", "affine_ensemble", "parallel_tempering", "laplace_importance")
 
 
@@ -133,9 +133,10 @@ def add_measure_parser(subparsers):
                      help="zero shear weight unless RE_CIRC, the shear-invariant "
                           "sqrt(ab) size, exceeds this (default 0.15)")
     fit.add_argument("--model-preset", choices=_MODEL_PRESETS, default="default",
-                     help="galaxy model of the fit: default (chosen by measured model bias, "
-                          "see benchmarks/README.md) or paper (the paper's: disc cut at "
-                          "4.5 r_e, n=1 bulge of 0.15 r_e cut at 4.5 r_h)")
+                     help="galaxy model of the fit: default or paper (the paper's: disc cut "
+                          "at 4.5 r_e, n=1 bulge of 0.15 r_e cut at 4.5 r_h; the same today), "
+                          "or long_disc (disc cut at 8 r_e: less model bias on untruncated "
+                          "discs, see benchmarks/README.md)")
     fit.add_argument("--calibrate", choices=("none", "metacal", "self"), default="none",
                      help="metacal: also measure each object's metacalibration response "
                           "(METACAL_* columns; about 5x the fit's cost; needs GalSim); "

@@ -4,11 +4,12 @@ The three objects mirror the C++ classes: a :class:`TemplateBank` (radial Fourie
 built once and shared), a :class:`PSFConvolver` (one PSF on the Fourier grid of one stamp
 size) and a :class:`GalaxyRenderer` (bank + convolver + the exposure's local Jacobian).
 
-The bank's default model is the paper's (exponential disc, n = 1 bulge with r_h = 0.15 r_e
-cut at 4.5 r_h) with one change: the disc is cut at 8 scale lengths instead of 4.5, chosen
-by measured model bias on galaxies the model does not describe (benchmarks/README.md,
-"Template defaults from model bias"). ``TemplateBank.preset("paper")`` (or
-``lensmc measure --model-preset paper``) is the paper's model exactly.
+The bank's default model is the paper's (exponential disc cut at 4.5 r_e, n = 1 bulge with
+r_h = 0.15 r_e cut at 4.5 r_h), which the simulator draws too. ``TemplateBank.preset(
+"long_disc")`` (``lensmc measure --model-preset long_disc``) cuts the disc at 8 r_e: it
+ranks first in the model-bias grid on galaxies the model does not describe
+(benchmarks/README.md, "Template defaults from model bias") but moves m by +3.7e-3 on
+galaxies truncated as the paper's model.
 
 Examples
 --------
@@ -46,7 +47,9 @@ Component = Literal["disc", "bulge"]
 #: Names of the template models :meth:`TemplateBank.preset` knows: ``"default"`` (the
 #: defaults, chosen by measured model bias: benchmarks/README.md, "Template defaults from
 #: model bias") and ``"paper"`` (the paper's model, DESIGN.md section 2).
-MODEL_PRESETS = ("default", "paper")
+MODEL_PRESETS = ("default", "paper", "long_disc")
+#: The disc cut of the "long_disc" preset, in scale lengths.
+LONG_DISC_TRUNCATION = 8.0
 
 
 class TemplateBank:
@@ -88,9 +91,12 @@ class TemplateBank:
 
         Parameters
         ----------
-        name : {"default", "paper"}
+        name : {"default", "paper", "long_disc"}
             ``"default"``: the defaults; ``"paper"``: the paper's model (disc cut at
-            4.5 r_e, n_b = 1 bulge with r_h = 0.15 r_e cut at 4.5 r_h).
+            4.5 r_e, n_b = 1 bulge with r_h = 0.15 r_e cut at 4.5 r_h), today the same as
+            the defaults; ``"long_disc"``: the paper's model with the disc cut at 8 r_e,
+            which ranks first in the model-bias grid (less bias on untruncated discs and
+            small galaxies, +3.7e-3 on galaxies truncated as the paper's).
         **overrides : float
             Constructor arguments that replace the preset's values.
 
@@ -105,8 +111,10 @@ class TemplateBank:
         unknown = sorted(set(overrides) - set(_PROFILE_FIELDS))
         if unknown:
             raise InvalidArgumentError(f"{unknown[0]}: not a template bank setting")
-        base = _core.ProfileConfig.paper() if name == "paper" else _core.ProfileConfig()
+        base = _core.ProfileConfig() if name == "default" else _core.ProfileConfig.paper()
         values = {field: getattr(base, field) for field in _PROFILE_FIELDS}
+        if name == "long_disc":
+            values["disc_truncation"] = LONG_DISC_TRUNCATION
         values.update(overrides)
         return cls(**values)
 

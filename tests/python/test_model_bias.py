@@ -2,8 +2,8 @@
 GalSim galaxies at 4 orientations under ±g, MAP fits. The matched model (drawn from the
 bank's own settings) gives m consistent with 0; an untruncated exponential disc fitted with
 the paper's model, whose 4.5 r_e cut leaves out its outer 6 % of light, is measured rounder
-(m < 0), and metacal removes that bias; the default model (disc cut at 8 r_e) nearly removes
-it by itself."""
+(m < 0), and metacal removes that bias; the "long_disc" model (disc cut at 8 r_e) nearly
+removes it by itself."""
 
 import math
 
@@ -80,7 +80,7 @@ def _model_galaxy(bank, re):
     return galsim.Add([0.7 * disc, 0.3 * bulge])
 
 
-@pytest.mark.parametrize("preset", ["default", "paper"])
+@pytest.mark.parametrize("preset", ["default", "long_disc"])
 def test_matched_model_has_no_model_bias(preset, psf):
     bank = lensmc.TemplateBank.preset(preset)
     m, _ = _ring(bank, psf, _shaped(_model_galaxy(bank, 0.3), 0.3 * np.exp(0.7j)))
@@ -94,9 +94,9 @@ def test_untruncated_disc_is_biased_low_and_metacal_removes_it(psf):
     assert abs(m_calibrated) < 1e-3
 
 
-def test_default_disc_truncation_reduces_the_untruncated_disc_bias(bank, psf):
+def test_long_disc_reduces_the_untruncated_disc_bias(psf):
     galaxy = _shaped(galsim.Exponential(scale_radius=0.3), 0.3 * np.exp(0.7j))
-    m_default, _ = _ring(bank, psf, galaxy)
+    m_long, _ = _ring(lensmc.TemplateBank.preset("long_disc"), psf, galaxy)
     m_paper, _ = _ring(lensmc.TemplateBank.preset("paper"), psf, galaxy)
     # benchmarks/README.md: -2.2e-3 with the paper's 4.5 r_e cut, -0.1e-3 with 8 r_e.
-    assert abs(m_default) < 0.3 * abs(m_paper)
+    assert abs(m_long) < 0.3 * abs(m_paper)

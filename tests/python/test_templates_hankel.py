@@ -13,7 +13,7 @@ Accuracy measured against this reference (and asserted below with a margin):
 
 * the paper's disc (cut at 4.5 r_e), interpolated ``value``: 4.9e-11 (worst in the first
   table interval, kappa = 0.025); direct ``exact``: 1.3e-15;
-* the default disc (cut at 8 r_e): 2.9e-10 (value, same interval), 2.2e-15 (exact);
+* the "long_disc" preset's disc (cut at 8 r_e): 2.9e-10 (value, same interval), 2.2e-15 (exact);
 * default bulge (n = 1, r_h = 0.15): 3.5e-15 (value), 1.4e-15 (exact);
 * n = 4 bulge with r_h = 0.5 (cusp at r = 0): 7.6e-13 for both.
 
@@ -80,6 +80,12 @@ def paper_bank():
 
 
 @pytest.fixture(scope="module")
+def long_disc_bank():
+    """The "long_disc" preset: the paper's model with the disc cut at 8 r_e."""
+    return lensmc.TemplateBank.preset("long_disc")
+
+
+@pytest.fixture(scope="module")
 def cuspy_bank():
     """A de Vaucouleurs bulge (n = 4) half the disc's size: a cusp at r = 0."""
     return lensmc.TemplateBank(bulge_sersic_index=4.0, bulge_size_ratio=0.5)
@@ -90,8 +96,8 @@ def cuspy_bank():
 CASES = {
     # name: (bank fixture, component, profile, truncation radius, value tol, exact tol)
     "disc": ("paper_bank", "disc", sersic_profile(1.0, 1.0, 1.0), 4.5, 2e-10, 1e-13),
-    # The default disc, cut at 8 r_e: its transform rings more finely (period ~2 pi / 8).
-    "disc_default": ("bank", "disc", sersic_profile(1.0, 1.0, 1.0), 8.0, 1e-9, 1e-13),
+    # The disc cut at 8 r_e: its transform rings more finely (period ~2 pi / 8).
+    "disc_long": ("long_disc_bank", "disc", sersic_profile(1.0, 1.0, 1.0), 8.0, 1e-9, 1e-13),
     "bulge": ("paper_bank", "bulge", sersic_profile(2.0 - 0.331, 0.15, 1.0), 4.5 * 0.15,
               1e-13, 1e-13),
     "bulge_n4": ("cuspy_bank", "bulge", sersic_profile(8.0 - 0.331, 0.5, 4.0), 4.5 * 0.5,

@@ -16,15 +16,16 @@ enum class Component : int { disc = 0, bulge = 1 };
 /// Lengths are in units of the disc scale length r_e, so one table serves every galaxy size:
 /// the template of a galaxy of size r_e at wavenumber k (radians per arcsec) is T(k r_e).
 ///
-/// The defaults are the paper's model (paper()) except the disc truncation, 8 r_e instead
-/// of 4.5: chosen by measured model bias on galaxies the model does not describe
-/// (benchmarks/README.md, "Template defaults from model bias").
+/// The defaults are the paper's model (paper()). The model-bias grid (benchmarks/README.md,
+/// "Template defaults from model bias") found no setting better by more than its errors on
+/// the galaxies a template can describe; a disc cut at 8 r_e (Python preset "long_disc")
+/// ranks first there but moves m by +3.7e-3 on galaxies drawn as the paper's model.
 struct ProfileConfig {
-  /// Disc I(r) ∝ exp(-r / r_e), cut at this many scale lengths (the paper's r_max / r_e is
-  /// 4.5). At 8 the disc keeps 99.7 % of an exponential's light, and the noiseless bias on
+  /// Disc I(r) ∝ exp(-r / r_e), cut at this many scale lengths (the paper's r_max / r_e).
+  /// At 8 the disc keeps 99.7 % of an exponential's light, and the noiseless bias on
   /// untruncated discs drops from m = -2.2e-3 to -0.1e-3; the cut still lies inside the
   /// stamps' 9 r_e radius (stamp >= 18 r_e).
-  double disc_truncation = 8.0;
+  double disc_truncation = 4.5;
   /// Bulge Sérsic index n_b: I(r) ∝ exp(-a_b (r / r_h)^(1/n_b)), a_b = 2 n_b - 0.331.
   double bulge_sersic_index = 1.0;
   /// Bulge half-light radius over disc scale length, r_h / r_e.

@@ -168,9 +168,8 @@ class GalaxyModelConfig:
         Cut-off radii in units of r_e and r_h.
 
     The defaults are the paper's model (``lensmc.TemplateBank.preset("paper")``), as the
-    paper's simulations. The measurement's default model differs in one value, the disc
-    cut at 8 r_e: a set matched to it needs ``disc_truncation=8.0``; or measure with the
-    paper's model (``--model-preset paper``).
+    paper's simulations and the measurement's default. A set matched to the "long_disc"
+    preset needs ``disc_truncation=8.0``.
     """
 
     renderer: str = "lensmc"
