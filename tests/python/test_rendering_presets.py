@@ -1,4 +1,4 @@
-"""Named template models: ``TemplateBank.preset`` ("default", "paper"), the engine's
+"""Named template models: ``TemplateBank.preset`` ("default", "paper", "long_disc"), the engine's
 ``ProfileConfig.paper()``, and ``lensmc measure --model-preset``."""
 
 import pytest
@@ -31,7 +31,12 @@ def test_default_bank_follows_the_engine_defaults():
     expected = _settings(_core.ProfileConfig())
     assert _settings(lensmc.TemplateBank().config) == expected
     assert _settings(lensmc.TemplateBank.preset("default").config) == expected
-    assert lensmc.MODEL_PRESETS == ("default", "paper")
+    assert lensmc.MODEL_PRESETS == ("default", "paper", "long_disc")
+
+
+def test_long_disc_is_the_papers_model_with_the_disc_cut_at_8():
+    config = lensmc.TemplateBank.preset("long_disc").config
+    assert {name: getattr(config, name) for name in PAPER} == {**PAPER, "disc_truncation": 8.0}
 
 
 def test_preset_overrides_and_bad_names():
@@ -64,9 +69,12 @@ def test_cli_model_preset_reaches_the_run(field, tmp_path, monkeypatch):
     assert main([*common, "--output", str(tmp_path / "a.fits")]) == 0
     assert main([*common, "--output", str(tmp_path / "b.fits"), "--model-preset",
                  "paper"]) == 0
-    default, paper = seen
+    assert main([*common, "--output", str(tmp_path / "d.fits"), "--model-preset",
+                 "long_disc"]) == 0
+    default, paper, long_disc = seen
     assert _settings(default.config) == _settings(_core.ProfileConfig())
     assert _settings(paper.config) == _settings(_core.ProfileConfig.paper())
+    assert long_disc.config.disc_truncation == 8.0
     with pytest.raises(SystemExit) as exit_:
         main([*common, "--output", str(tmp_path / "c.fits"), "--model-preset", "published"])
     assert exit_.value.code == 2
