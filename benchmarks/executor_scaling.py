@@ -3,7 +3,7 @@
 on the same input in one run, and the Dask path's overhead per object.
 
     .venv/bin/python benchmarks/executor_scaling.py [--galaxies 400] [--tile-size 10]
-        [--repeat 2] [--baseline] [--json out.json]
+        [--repeat 2] [--baseline] [--overhead-only] [--json out.json]
 
 The input is a simulated grid field (one exposure, read by windows from its file) measured
 MAP only in 10" tiles (`--tile-size`). Cases: in this process (1 worker), a local pool of 2
@@ -47,6 +47,8 @@ def main():
     parser.add_argument("--baseline", action="store_true",
                         help="the Dask path as it was before its overhead was cut: one task "
                              "per tile, the workers' profiler left on")
+    parser.add_argument("--overhead-only", action="store_true",
+                        help="only the in-process / 1-worker Dask pairs (no 2-worker cases)")
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
     if args.baseline:
@@ -113,11 +115,12 @@ def main():
             for _ in range(args.repeat):
                 timed("in-process, 1 worker")
                 timed("LocalCluster, 1 worker", client=client)
-        timed("local pool, 2 workers", workers=2)
-        with cluster(2) as two, distributed.Client(two, set_as_default=False) as client:
-            client.wait_for_workers(2, timeout=120)
-            client.run(importlib.import_module, "lensmc.pipeline.dask_executor")
-            timed("LocalCluster, 2 workers", client=client)
+        if not args.overhead_only:
+            timed("local pool, 2 workers", workers=2)
+            with cluster(2) as two, distributed.Client(two, set_as_default=False) as client:
+                client.wait_for_workers(2, timeout=120)
+                client.run(importlib.import_module, "lensmc.pipeline.dask_executor")
+                timed("LocalCluster, 2 workers", client=client)
         for table in tables[1:]:
             for name in tables[0].colnames:
                 a, b = np.asarray(tables[0][name]), np.asarray(table[name])
@@ -136,16 +139,20 @@ def main():
         "objects": n,
         "tile_size": args.tile_size,
         "baseline": args.baseline,
-        "speedup_local_2": best("in-process, 1 worker") / best("local pool, 2 workers"),
-        "speedup_dask_2": best("LocalCluster, 1 worker") / best("LocalCluster, 2 workers"),
         "dask_overhead_per_object_s": over,
         "dask_overhead_fraction": over / (one / n),
         "dask_cpu_overhead_per_object_s": over_cpu,
         "dask_cpu_overhead_fraction": over_cpu / statistics.median(
             r["cpu_seconds"] / n for r in local),
     }
-    print(f"speed-up with 2 workers: local {summary['speedup_local_2']:.2f}x, Dask "
-          f"{summary['speedup_dask_2']:.2f}x (goal >= 1.8x); Dask overhead "
+    if not args.overhead_only:
+        summary["speedup_local_2"] = (best("in-process, 1 worker")
+                                      / best("local pool, 2 workers"))
+        summary["speedup_dask_2"] = (best("LocalCluster, 1 worker")
+                                     / best("LocalCluster, 2 workers"))
+        print(f"speed-up with 2 workers: local {summary['speedup_local_2']:.2f}x, Dask "
+              f"{summary['speedup_dask_2']:.2f}x (goal >= 1.8x)")
+    print(f"Dask overhead "
           f"{1e3 * over:.1f} ms per object = {100 * summary['dask_overhead_fraction']:.1f} % "
           f"of the measuring time (goal < 5 %); in CPU time "
           f"{1e3 * over_cpu:.1f} ms per object = "

@@ -34,7 +34,8 @@ import socket
 import time
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence
+from typing import (TYPE_CHECKING, Any, Dict, Iterator, List, Mapping, Optional, Sequence,
+                    Set)
 
 import numpy as np
 
@@ -175,30 +176,73 @@ class ThreadExecutor:
 
 
 # The context of the run a pool worker process serves, set by the pool's initializer in
-# that process only (the parent never sets it, and a spawned worker inherits nothing).
+# that process only (the parent never sets it, and a spawned worker inherits nothing), and
+# the pool's shared array of which process runs which tile (see `_charged`).
 _POOL_WORKER: Dict[str, WorkerContext] = {}
+_POOL_RUNNING: List[Any] = []
 
 
-def _start_pool_worker(inputs: RunInputs) -> None:
+def _start_pool_worker(inputs: RunInputs, running: Any) -> None:
     # Ctrl-C reaches the whole process group: the parent stops the run in order, so a
     # worker ignores it instead of dying with a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _POOL_WORKER.clear()
     _POOL_WORKER[inputs.key] = inputs.build_context()
+    _POOL_RUNNING[:] = [running]
 
 
-def _pool_batch(key: str, tasks: Sequence[GroupTask]) -> List[GroupResult]:
-    return measure_batch(_POOL_WORKER[key], tasks)
+def _pool_batch(key: str, index: int, tasks: Sequence[GroupTask]) -> List[GroupResult]:
+    running = _POOL_RUNNING[0]
+    running[index] = os.getpid()  # left set if this process dies in the tile
+    try:
+        return measure_batch(_POOL_WORKER[key], tasks)
+    finally:
+        running[index] = 0
 
 
-def _end_survivors(pool: concurrent.futures.ProcessPoolExecutor) -> None:
-    """End the workers left in a broken pool. Python 3.11's pool joins them without
-    stopping them first, and an idle worker of a forkserver pool never returns: the run
-    would hang on the pool's shutdown. (The pool keeps its processes in ``_processes``.)"""
+def _end_survivors(pool: concurrent.futures.ProcessPoolExecutor, ended: Set[int]) -> None:
+    """End the workers left in a broken pool, adding their pids to `ended`. Python 3.11's
+    pool joins them without stopping them first, and an idle worker of a forkserver pool
+    never returns: the run would hang on the pool's shutdown. (The pool keeps its
+    processes in ``_processes``.)"""
     processes = getattr(pool, "_processes", None) or {}
-    for process in list(processes.values()):
+    for pid, process in list(processes.items()):
         if process.is_alive():
+            ended.add(pid)
             process.kill()
+
+
+def _died_by_themselves(processes: Mapping[int, Any], ended: Set[int]) -> Set[int]:
+    """The pids of a broken pool's processes that died of their own fault: not ended by
+    this module (`ended`), nor by the pool, which ends the others with SIGTERM once one has
+    died (an outside SIGTERM therefore cannot be told from it)."""
+    return {pid for pid, process in processes.items()
+            if pid not in ended and process.exitcode not in (None, 0, -signal.SIGTERM)}
+
+
+def _charged(lost: Sequence[int], running: Mapping[int, int], culprits: Set[int]) -> Set[int]:
+    """Which of the tiles `lost` with a broken pool count a failed attempt.
+
+    Parameters
+    ----------
+    lost : sequence of int
+        The tiles (their numbers) whose futures failed with the pool.
+    running : mapping of int to int
+        Per tile, the pid of the process that was measuring it when the pool broke (0
+        if none: never started, or finished but its result not yet collected).
+    culprits : set of int
+        Pids of processes that died of their own fault (:func:`_died_by_themselves`).
+
+    Returns
+    -------
+    set of int
+        The tiles that were running in a culprit process; if none can be named, every
+        tile that was running; if none was running (a worker died outside any tile),
+        every lost tile, so that a pool that keeps breaking still ends the run.
+    """
+    started = {k for k in lost if running.get(k, 0)}
+    blamed = {k for k in started if running[k] in culprits}
+    return blamed or started or set(lost)
 
 
 class LocalPoolExecutor:
@@ -225,7 +269,7 @@ class LocalPoolExecutor:
         self.workers = workers
         self.start_method = start_method
 
-    def _pool(self) -> concurrent.futures.ProcessPoolExecutor:
+    def _pool(self, running: Any) -> concurrent.futures.ProcessPoolExecutor:
         context = multiprocessing.get_context(self.start_method)
         if self.start_method == "forkserver":
             # Imported once by the server, not by every worker (only the first server
@@ -233,7 +277,7 @@ class LocalPoolExecutor:
             context.set_forkserver_preload(["lensmc.pipeline.executor"])
         return concurrent.futures.ProcessPoolExecutor(
             self.workers, mp_context=context, initializer=_start_pool_worker,
-            initargs=(self.inputs,))
+            initargs=(self.inputs, running))
 
     def _flagged(self, tile: Sequence[GroupTask], error: BaseException) -> List[GroupResult]:
         log.error("tasks %s failed %d times (%s: %s); their objects are flagged",
@@ -250,54 +294,69 @@ class LocalPoolExecutor:
 
         A tile that raises is run again, up to :data:`RETRIES` times, then its objects come
         back flagged MEASUREMENT_ERROR. A worker process that dies breaks the pool: the
-        tiles it had not finished are run again on a new pool (each counting an attempt).
+        tiles it had not finished are run again on a new pool. An attempt is counted only
+        against the tile that was running in the process that died (see :func:`_charged`),
+        not against the tiles that other workers were running or had not started.
         """
-        queue = [(list(tile), 0) for tile in tiles]
+        tiles = [list(tile) for tile in tiles]
+        queue = [(k, 0) for k in range(len(tiles))]
+        context = multiprocessing.get_context(self.start_method)
         while queue:
             lost: List[Any] = []
-            with self._pool() as pool:
-                running: Dict[Any, Any] = {}
+            charged: Set[int] = set()
+            ended: Set[int] = set()
+            # Per tile, the pid of the worker measuring it (shared with the workers).
+            running = context.Array("q", max(1, len(tiles)), lock=False)
+            with self._pool(running) as pool:
+                futures: Dict[Any, Any] = {}
 
-                def submit(tile: List[GroupTask], tries: int) -> None:
+                def submit(k: int, tries: int) -> None:
                     try:
-                        running[pool.submit(_pool_batch, self.inputs.key, tile)] = (tile, tries)
+                        futures[pool.submit(_pool_batch, self.inputs.key, k, tiles[k])] = \
+                            (k, tries)
                     except BrokenProcessPool as error:  # broken meanwhile: never started
-                        lost.append((tile, tries, error))
+                        lost.append((k, tries, error))
 
-                for tile, tries in queue:
-                    submit(tile, tries)
+                for k, tries in queue:
+                    submit(k, tries)
                 queue = []
+                # The pool starts its processes on the first submit and never replaces one.
+                processes = dict(getattr(pool, "_processes", None) or {})
                 try:
-                    while running:
+                    while futures:
                         finished, _ = concurrent.futures.wait(
-                            running, return_when=concurrent.futures.FIRST_COMPLETED)
+                            futures, return_when=concurrent.futures.FIRST_COMPLETED)
                         for future in finished:
-                            tile, tries = running.pop(future)
+                            k, tries = futures.pop(future)
                             try:
                                 results = future.result()
                             except BrokenProcessPool as error:
-                                lost.append((tile, tries + 1, error))
-                                _end_survivors(pool)
+                                lost.append((k, tries, error))
+                                _end_survivors(pool, ended)
                                 continue
                             except Exception as error:
                                 if tries < RETRIES:
                                     log.warning("tasks %s raised (%s); run again",
-                                                [t.task_id for t in tile], error)
-                                    submit(tile, tries + 1)
+                                                [t.task_id for t in tiles[k]], error)
+                                    submit(k, tries + 1)
                                 else:
-                                    yield from self._flagged(tile, error)
+                                    yield from self._flagged(tiles[k], error)
                                 continue
                             yield from results
                 finally:
-                    for future in running:
+                    for future in futures:
                         future.cancel()
                     if lost:
-                        _end_survivors(pool)
-            for tile, tries, error in lost:
+                        _end_survivors(pool, ended)
+            if lost:  # the pool has joined its processes: their exit codes are known
+                charged = _charged([k for k, _, _ in lost], dict(enumerate(running)),
+                                   _died_by_themselves(processes, ended))
+            for k, tries, error in lost:
+                tries += k in charged
                 if tries <= RETRIES:
-                    queue.append((tile, tries))
+                    queue.append((k, tries))
                 else:
-                    yield from self._flagged(tile, error)
+                    yield from self._flagged(tiles[k], error)
             if queue:
                 log.warning("a worker process died; %d tile(s) run again on a new pool",
                             len(queue))
