@@ -1,6 +1,7 @@
 """Tiles travel to a Dask cluster in chunks (several tiles per task, shrinking towards the
 end of the run); a tile that raises inside a chunk costs only its own objects; the
-workers' profiler is paused while a run is on them and restarted after.
+workers' profiler is paused while a run is on them and restarted after; a worker keeps
+the template bank of its last run.
 
 The cluster tests use a real ``distributed.LocalCluster`` of 1 worker process.
 """
@@ -130,3 +131,14 @@ def test_a_raising_tile_in_a_chunk_flags_only_its_own_objects(tmp_path, monkeypa
     assert sorted(np.flatnonzero(failed)) == json.loads(rows.pop()[5:])
     assert failed.sum() < len(broken)
     assert_identical(reference[~failed], broken[~failed])
+
+
+def test_a_worker_keeps_the_bank_of_its_last_run():
+    from lensmc.pipeline.executor import bank_parameters
+
+    parameters = bank_parameters(TemplateBank())
+    first = dask_executor._bank(parameters)
+    assert dask_executor._bank(dict(parameters)) is first
+    other = dask_executor._bank({**parameters, "disc_truncation": 4.0})
+    assert other is not first and other.config.disc_truncation == 4.0
+    assert dask_executor._bank(parameters) is not first  # only the last one is kept

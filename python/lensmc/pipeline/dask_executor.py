@@ -15,6 +15,8 @@ one single-threaded worker against this process, MAP fits of about 60 ms; see
   end, so that the workers still finish together. A chunk measures its tiles one by one
   (each tile's files are closed after it, so memory still follows the tile) and returns
   each tile's results, or its error.
+- A worker keeps the template bank of its last run (:func:`_bank`): a long-lived cluster
+  builds it once, not once per run.
 - A Dask worker samples the stack of its running task every 10 ms (its profiler, for the
   dashboard); with the task's Python code this costs several per cent of a fit. The
   plugin pauses that sampling on its workers for the run and restarts it at the end
@@ -30,10 +32,12 @@ worker is rerun by the scheduler; its rows are recorded once, when it first comp
 from __future__ import annotations
 
 import logging
+import threading
 from typing import Any, Dict, Iterator, List, Optional, Sequence, Tuple
 
 from distributed import WorkerPlugin, as_completed, get_worker
 
+from ..rendering import TemplateBank
 from .executor import RETRIES, RunInputs, measure_batch
 from .group_measurement import GroupResult, WorkerContext, failed_result
 from .tasks import GroupTask
@@ -109,6 +113,23 @@ def chunk_tiles(tiles: Sequence[Tile], threads: int,
     return chunks
 
 
+# The template bank of this worker process's last run, by its constructor arguments (one
+# only: a bank is immutable, and runs of one survey share their bank settings).
+_BANK: Dict[Tuple[Tuple[str, float], ...], TemplateBank] = {}
+_BANK_LOCK = threading.Lock()
+
+
+def _bank(parameters: Dict[str, float]) -> TemplateBank:
+    """The bank with these constructor arguments, built at most once per process in a row."""
+    key = tuple(sorted(parameters.items()))
+    with _BANK_LOCK:
+        bank = _BANK.get(key)
+        if bank is None:
+            _BANK.clear()
+            bank = _BANK[key] = TemplateBank(**parameters)
+        return bank
+
+
 class _ContextPlugin(WorkerPlugin):
     """Holds a run's context on a worker; pickled once per worker with the run's inputs."""
 
@@ -120,7 +141,7 @@ class _ContextPlugin(WorkerPlugin):
         self._paused: List[Any] = []
 
     def setup(self, worker: Any) -> None:
-        self.context = self.inputs.build_context()
+        self.context = self.inputs.build_context(_bank(self.inputs.bank))
         if self.pause_profiler and worker is not None:
             callbacks = getattr(worker, "periodic_callbacks", {})
             for name in _PROFILER_CALLBACKS:
