@@ -320,7 +320,7 @@ class LocalPoolExecutor:
                 for k, tries in queue:
                     submit(k, tries)
                 queue = []
-                # The pool starts its processes on the first submit and never replaces one.
+                # The pool's processes (started by the submits; looked at again when it breaks).
                 processes = dict(getattr(pool, "_processes", None) or {})
                 try:
                     while futures:
@@ -332,6 +332,7 @@ class LocalPoolExecutor:
                                 results = future.result()
                             except BrokenProcessPool as error:
                                 lost.append((k, tries, error))
+                                processes.update(getattr(pool, "_processes", None) or {})
                                 _end_survivors(pool, ended)
                                 continue
                             except Exception as error:
