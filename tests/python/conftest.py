@@ -1,8 +1,8 @@
 """Fixtures shared by the Python tests.
 
-All are session-scoped: the template bank is read-only, and the simulated fields are only
-read (tests that alter an exposure or a catalogue work on copies), so every test module
-shares one of each instead of building its own.
+The data fixtures are session-scoped: the template bank is read-only, and the simulated
+fields are only read (tests that alter an exposure or a catalogue work on copies), so every
+test module shares one of each instead of building its own.
 """
 
 import pytest
@@ -37,3 +37,20 @@ def field(tmp_path_factory):
 def small_run(tmp_path_factory):
     """The simulator's result for a small grid patch (``small_config()``) with seed 7."""
     return simulate_field(small_config(), tmp_path_factory.mktemp("small"), seed=7)
+
+
+@pytest.fixture
+def measure_catalogue_calls(monkeypatch):
+    """The keyword arguments of every ``lensmc.pipeline.measure_catalogue`` call the test
+    makes (the calls still run): to check that command-line options reach the run."""
+    import lensmc.pipeline as pipeline
+
+    calls = []
+    real = pipeline.measure_catalogue
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "measure_catalogue", spy)
+    return calls

@@ -66,17 +66,8 @@ def test_cli_measure_rejects_unusable_arguments(field, tmp_path, capsys, argumen
     assert message in capsys.readouterr().err
 
 
-def test_cli_grouping_and_background_options_reach_the_pipeline(field, tmp_path, monkeypatch):
-    import lensmc.pipeline as pipeline
-
-    seen = []
-    real = pipeline.measure_catalogue
-
-    def spy(*args, **kwargs):
-        seen.append(kwargs["config"])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pipeline, "measure_catalogue", spy)
+def test_cli_grouping_and_background_options_reach_the_pipeline(field, tmp_path,
+                                                                 measure_catalogue_calls):
     result = field[0]
     common = ["measure", "--image", str(result.exposures[0].image), "--psf",
               str(result.psfs[0]), "--catalog", str(result.truth_path), "--fast",
@@ -84,7 +75,7 @@ def test_cli_grouping_and_background_options_reach_the_pipeline(field, tmp_path,
     assert main([*common, "--output", str(tmp_path / "a.fits")]) == 0
     assert main([*common, "--output", str(tmp_path / "b.fits"), "--grouping", "footprint",
                  "--mask-footprints", "--no-background-refit"]) == 0
-    default, chosen = seen
+    default, chosen = (call["config"] for call in measure_catalogue_calls)
     assert (default.grouping, default.mask_footprints, default.background_refit) == \
         ("fof", False, True)
     assert (chosen.grouping, chosen.mask_footprints, chosen.background_refit) == \

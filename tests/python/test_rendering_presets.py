@@ -51,17 +51,7 @@ def test_preset_overrides_and_bad_names():
         lensmc.TemplateBank(disc_truncation=float("nan"))
 
 
-def test_cli_model_preset_reaches_the_run(field, tmp_path, monkeypatch):
-    import lensmc.pipeline as pipeline
-
-    seen = []
-    real = pipeline.measure_catalogue
-
-    def spy(*args, **kwargs):
-        seen.append(kwargs["bank"])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pipeline, "measure_catalogue", spy)
+def test_cli_model_preset_reaches_the_run(field, tmp_path, measure_catalogue_calls):
     result = field[0]
     common = ["measure", "--image", str(result.exposures[0].image), "--psf",
               str(result.psfs[0]), "--catalog", str(result.truth_path), "--fast",
@@ -71,7 +61,7 @@ def test_cli_model_preset_reaches_the_run(field, tmp_path, monkeypatch):
                  "paper"]) == 0
     assert main([*common, "--output", str(tmp_path / "d.fits"), "--model-preset",
                  "long_disc"]) == 0
-    default, paper, long_disc = seen
+    default, paper, long_disc = (call["bank"] for call in measure_catalogue_calls)
     assert _settings(default.config) == _settings(_core.ProfileConfig())
     assert _settings(paper.config) == _settings(_core.ProfileConfig.paper())
     assert long_disc.config.disc_truncation == 8.0

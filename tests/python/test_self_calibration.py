@@ -170,26 +170,19 @@ def test_config_and_cli_reject_bad_settings():
 
 
 def test_cli_calibrate_self_reaches_the_run_and_writes_the_columns(field, tmp_path,
-                                                                    monkeypatch, capsys):
-    import lensmc.pipeline as pipeline
+                                                                    measure_catalogue_calls,
+                                                                    capsys):
     from lensmc.cli import main
     from lensmc.pipeline import read_catalogue_file
 
-    seen = []
-    real = pipeline.measure_catalogue
-
-    def spy(*args, **kwargs):
-        seen.append(kwargs["config"])
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pipeline, "measure_catalogue", spy)
     result = field[0]
     common = ["measure", "--image", str(result.exposures[0].image), "--psf",
               str(result.psfs[0]), "--catalog", str(result.truth_path), "--fast",
               "--no-progress", "--calibrate", "self"]
     output = tmp_path / "self.fits"
     assert main([*common, "--output", str(output), "--selfcal-realisations", "2"]) == 0
-    assert (seen[0].calibrate, seen[0].selfcal_realisations) == ("self", 2)
+    config = measure_catalogue_calls[0]["config"]
+    assert (config.calibrate, config.selfcal_realisations) == ("self", 2)
     table = read_catalogue_file(output)
     ok = (np.asarray(table["FIT_FLAGS"]) & FAILED) == 0
     assert np.any(ok) and np.all(np.isfinite(np.asarray(table["SELFCAL_G1"])[ok]))
