@@ -91,7 +91,7 @@ def test_truth_grids_are_read_by_the_measurement_and_give_the_truth_psf(optical_
     # The images exclude the pixel: the measurement must apply it.
     assert all(m.pixel_response and m.oversampling == 3 for m in models)
     # Each object's PSF_E1/2 is the grid's PSF at its positions, averaged over exposures.
-    # (up to the grid's linear interpolation of the field, small at 8 pixels).
+    # (up to the grid's interpolation of the field, small at 8 pixels).
     e = np.mean([[adaptive_ellipticity(m.at(x, y)) for m, x, y in zip(models, xs, ys)]
                  for xs, ys in zip(truth["X"], truth["Y"])], axis=1)
     np.testing.assert_allclose(e[:, 0], truth["PSF_E1"], atol=1e-4)

@@ -508,15 +508,61 @@ class PIFFModel(_BoxModel):
         return image.array
 
 
+def _cubic_weights(nodes: np.ndarray, t: float) -> np.ndarray:
+    """Weights of the nodes (increasing, evenly spaced) for Keys' cubic convolution at `t`.
+
+    Catmull-Rom (a = -1/2) over the 4 nodes around `t`; beyond the first and last nodes a
+    ghost node 3 f0 - 3 f1 + f2 keeps the third-order accuracy (Keys 1981). The weights
+    are linear in the data and sum to 1, so unit-sum images interpolate to unit sum.
+    """
+    n = len(nodes)
+    u = (t - nodes[0]) / (nodes[1] - nodes[0])
+    i = int(min(max(np.floor(u), 0), n - 2))
+    f = u - i
+    local = np.array([(-f ** 3 + 2 * f ** 2 - f) / 2, (3 * f ** 3 - 5 * f ** 2 + 2) / 2,
+                      (-3 * f ** 3 + 4 * f ** 2 + f) / 2, (f ** 3 - f ** 2) / 2])
+    weights = np.zeros(n)
+    for k, w in zip(range(i - 1, i + 3), local):
+        if k < 0:
+            weights[:3] += w * np.array([3.0, -3.0, 1.0])
+        elif k >= n:
+            weights[n - 3:] += w * np.array([1.0, -3.0, 3.0])
+        else:
+            weights[k] += w
+    return weights
+
+
+def _regular_axes(positions: np.ndarray) -> Optional[Tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """(x nodes, y nodes, order) when the positions form a full, evenly spaced grid of at
+    least 4 x 4 nodes (``order`` sorts the images row by row, y then x); else None."""
+    xs, ys = np.unique(positions[:, 0]), np.unique(positions[:, 1])
+    if len(xs) < 4 or len(ys) < 4 or len(xs) * len(ys) != len(positions):
+        return None
+    for nodes in (xs, ys):
+        steps = np.diff(nodes)
+        if np.ptp(steps) > 1e-9 * steps.mean():
+            return None
+    order = np.lexsort((positions[:, 0], positions[:, 1]))
+    grid = positions[order].reshape(len(ys), len(xs), 2)
+    if not (np.array_equal(grid[:, :, 0], np.tile(xs, (len(ys), 1)))
+            and np.array_equal(grid[:, :, 1], np.tile(ys[:, None], (1, len(xs))))):
+        return None
+    return xs, ys, order
+
+
 class GridPSFModel(PSFModel):
-    """A FITS grid of PSF images at known positions, interpolated linearly in position.
+    """A FITS grid of PSF images at known positions, interpolated in position.
 
     File layout: a 3-D image HDU (N, n, n) of oversampled PSF images (odd n, centred,
     without the pixel response unless header PIXRESP = T, as the simulator's PSF files
     mark it) with header OVERSAMP, and a table HDU with
-    columns X and Y, the 0-based pixel positions of the N images. The interpolation is
-    barycentric on the Delaunay triangulation of the positions; the valid region is their
-    convex hull (a regular grid's rectangle).
+    columns X and Y, the 0-based pixel positions of the N images. On a full, evenly spaced
+    grid of at least 4 x 4 nodes the interpolation is Keys' cubic convolution in x and y,
+    whose error falls as the node spacing cubed: linear interpolation between nodes 32
+    pixels apart over-corrected a varying PSF's anisotropy enough to leak -3e-3 to -6e-3
+    of it into galaxy shapes (benchmarks/README.md, "PSF leakage"). Otherwise it is
+    barycentric on the Delaunay triangulation of the positions. The valid region is the
+    positions' convex hull (a regular grid's rectangle).
 
     Parameters
     ----------
@@ -562,6 +608,11 @@ class GridPSFModel(PSFModel):
         self.images, self.positions = images, np.column_stack([xs, ys])
         self._loaded = None
 
+    def _regular(self):
+        if "_axes" not in self.__dict__:
+            self._axes = _regular_axes(self.positions)
+        return self._axes
+
     def _interpolator(self):
         if self.__dict__.get("_loaded") is None:
             from scipy.interpolate import LinearNDInterpolator
@@ -571,6 +622,10 @@ class GridPSFModel(PSFModel):
         return self._loaded
 
     def valid(self, x, y, detector=None):
+        axes = self._regular()
+        if axes is not None:
+            xs, ys, _ = axes
+            return bool(xs[0] <= x <= xs[-1] and ys[0] <= y <= ys[-1])
         interpolator = self._interpolator()
         return bool(interpolator.tri.find_simplex(np.array([[x, y]]))[0] >= 0)
 
@@ -586,7 +641,16 @@ class GridPSFModel(PSFModel):
 
     def _evaluate(self, x, y, detector):
         n = self.images.shape[1]
-        return self._interpolator()(np.array([[x, y]]))[0].reshape(n, n)
+        axes = self._regular()
+        if axes is None:
+            return self._interpolator()(np.array([[x, y]]))[0].reshape(n, n)
+        xs, ys, order = axes
+        if not (xs[0] <= x <= xs[-1] and ys[0] <= y <= ys[-1]):
+            return np.full((n, n), np.nan)  # outside: at() reports it
+        wx, wy = _cubic_weights(xs, float(x)), _cubic_weights(ys, float(y))
+        cube = self.images[order].reshape(len(ys), len(xs), n, n)
+        jy, ix = np.flatnonzero(wy), np.flatnonzero(wx)
+        return np.einsum("j,i,jiab->ab", wy[jy], wx[ix], cube[np.ix_(jy, ix)])
 
 
 def _kind(path) -> str:

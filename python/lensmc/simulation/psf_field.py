@@ -31,9 +31,9 @@ by 7e-5 (4 nodes: 1.2e-3 and
 The truth of each exposure is written as a FITS PSF grid
 (:class:`~lensmc.pipeline.psf_models.GridPSFModel`'s layout) sampled at most every
 ``grid_spacing`` pixels. Objects are drawn with the field itself, so the grid is an
-approximation of the truth: its linear interpolation differs from the field by up to
-~2e-4 in ε between nodes 31 pixels apart on a 400-pixel detector (the error scales as
-(spacing / side)²).
+approximation of the truth: the reader's cubic interpolation differs from the field by
+7.6e-6 rms in ε between nodes 32 pixels apart on a 400-pixel detector (linear
+interpolation: 1e-4).
 """
 
 from __future__ import annotations
