@@ -145,6 +145,7 @@ class PSFModel:
     def __getstate__(self):
         state = dict(self.__dict__)
         state.pop("_loaded", None)  # reloaded from the file in the worker
+        state.pop("_axes", None)  # a grid's reordered cube: rebuilt where it is used
         return state
 
 
@@ -609,8 +610,15 @@ class GridPSFModel(PSFModel):
         self._loaded = None
 
     def _regular(self):
+        """(x nodes, y nodes, images as a (ny, nx, n, n) cube) of a regular grid, else None;
+        the cube is reordered once, not per evaluation."""
         if "_axes" not in self.__dict__:
-            self._axes = _regular_axes(self.positions)
+            axes = _regular_axes(self.positions)
+            if axes is not None:
+                xs, ys, order = axes
+                n = self.images.shape[1]
+                axes = (xs, ys, self.images[order].reshape(len(ys), len(xs), n, n))
+            self._axes = axes
         return self._axes
 
     def _interpolator(self):
@@ -644,11 +652,10 @@ class GridPSFModel(PSFModel):
         axes = self._regular()
         if axes is None:
             return self._interpolator()(np.array([[x, y]]))[0].reshape(n, n)
-        xs, ys, order = axes
+        xs, ys, cube = axes
         if not (xs[0] <= x <= xs[-1] and ys[0] <= y <= ys[-1]):
             return np.full((n, n), np.nan)  # outside: at() reports it
         wx, wy = _cubic_weights(xs, float(x)), _cubic_weights(ys, float(y))
-        cube = self.images[order].reshape(len(ys), len(xs), n, n)
         jy, ix = np.flatnonzero(wy), np.flatnonzero(wx)
         return np.einsum("j,i,jiab->ab", wy[jy], wx[ix], cube[np.ix_(jy, ix)])
 
