@@ -16,7 +16,7 @@ import numpy as np
 from .errors import InvalidArgumentError
 from .measure import MeasureConfig
 
-__all__ = ["config_to_dict", "config_from_dict", "config_fields"]
+__all__ = ["config_to_dict", "config_from_dict", "config_fields", "map_only_config"]
 
 
 def config_fields(config_class: type) -> Dict[str, str]:
@@ -100,3 +100,12 @@ def _fill(config: Any, values: Mapping[str, Any], path: str) -> None:
             _fill(current, value, f"{path}{name}.")  # nested configs are live references
         else:
             setattr(config, name, value)
+
+
+def map_only_config(config: Any) -> Any:
+    """A copy of a ``MeasureConfig`` that stops at the MAP and keeps no chain (for the
+    background correction's first pass and the self-calibration's realisations)."""
+    copy = config_from_dict(config_to_dict(config))
+    copy.map_only = True
+    copy.keep_chain = False
+    return copy

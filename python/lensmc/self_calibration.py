@@ -43,7 +43,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from ._arrays import FloatArray
-from .config import config_from_dict, config_to_dict
+from .config import map_only_config
 from .errors import InvalidArgumentError
 from .measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group, model_images
 from .rendering import PSFConvolver, TemplateBank
@@ -140,13 +140,6 @@ def _failed(reason: str, used: int = 0, bias: Optional[FloatArray] = None,
                          np.zeros((0, 2)) if samples is None else samples)
 
 
-def _map_config(config: MeasureConfig) -> MeasureConfig:
-    copy: MeasureConfig = config_from_dict(config_to_dict(config))
-    copy.map_only = True
-    copy.keep_chain = False
-    return copy
-
-
 def noise_rng(seed: int, first_id: int, k: int) -> np.random.Generator:
     """The stream of realisation `k` of the group whose first engine id is `first_id`."""
     return np.random.default_rng([_STREAM, int(seed) % 2**63, int(first_id) % 2**64, int(k)])
@@ -224,15 +217,16 @@ def self_calibrate(stamps: Sequence[SelfcalStamp], ids: Sequence[int],
     geometry = [Exposure(np.zeros_like(s.weight), s.weight, s.convolver, s.jacobian,
                          s.positions) for s in stamps]
     models = model_images(geometry, params[:, :5], params[:, 5:], bank, config.prior)
-    fit_config = _map_config(config)
+    fit_config: MeasureConfig = map_only_config(config)
+    usable = [s.weight > 0 for s in stamps]
+    sigmas = [np.where(u, 1.0 / np.sqrt(np.where(u, s.weight, 1.0)), 0.0)
+              for s, u in zip(stamps, usable)]
     samples = np.full((realisations, len(ids), 2), np.nan)
     for k in range(realisations):
         rng = noise_rng(seed, ids[0], k)
         exposures = []
-        for s, model in zip(stamps, models):
-            usable = s.weight > 0
-            sigma = np.where(usable, 1.0 / np.sqrt(np.where(usable, s.weight, 1.0)), 0.0)
-            data = np.where(usable, model + sigma * rng.standard_normal(model.shape), 0.0)
+        for s, model, u, sigma in zip(stamps, models, usable, sigmas):
+            data = np.where(u, model + sigma * rng.standard_normal(model.shape), 0.0)
             exposures.append(Exposure(data, s.weight, s.convolver, s.jacobian, s.positions))
         for j, r in enumerate(measure_group(exposures, ids, bank, fit_config)):
             e = np.array([r["map"][0], r["map"][1]], dtype=np.float64)

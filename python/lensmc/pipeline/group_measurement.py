@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Dict, List, Mapping, Sequence
 
 import numpy as np
 
-from ..config import config_from_dict, config_to_dict
+from ..config import map_only_config
 from ..measure import MEASUREMENT_FLAGS, Exposure, MeasureConfig, measure_group
 from ..metacal.pipeline import StampSource, fill_metacal_rows
 from ..rendering import PSFConvolver, TemplateBank
@@ -99,8 +99,7 @@ class WorkerContext:
         """`measure_config` stopping at the MAP (the background correction's first pass)."""
         with self._lock:
             if self._map_config is None:
-                self._map_config = config_from_dict(config_to_dict(self.measure_config))
-                self._map_config.map_only = True
+                self._map_config = map_only_config(self.measure_config)
             return self._map_config
 
     def footprints_near(self, ra: float, dec: float, radius: float) -> np.ndarray:
